@@ -9,6 +9,8 @@ import pytest
 
 from dexbot.robot import Hand
 
+pytest_plugins = ["dexbot.mockbus.testing"]  # mock_bus_factory, mock_bus
+
 REPO = Path(__file__).resolve().parents[1]
 SHARED_LEAP_DIR = REPO.parent / "shared" / "hands" / "leap_hand"
 SHARED_LEAP_URDF = SHARED_LEAP_DIR / "leap_hand_right.urdf"
@@ -30,3 +32,18 @@ def shared_leap_hand(tmp_path_factory) -> Hand:
     servo_map = servo_map.replace("urdf: leap_hand.urdf", "urdf: leap_hand_right.urdf")
     (folder / "servo_map.yaml").write_text(servo_map)
     return Hand.load(folder)
+
+
+@pytest.fixture
+def bus(mock_bus_factory, leap_hand):
+    """A started lock-step mock bus of the LEAP Hand (stopped and checked after the test)."""
+    return mock_bus_factory(leap_hand)
+
+
+@pytest.fixture
+def sdk(bus):
+    """(PortHandler, PacketHandler) of dynamixel-sdk, open on `bus`."""
+    from dexbot.mockbus.testing import sdk_port  # after pytest_plugins registered the module
+
+    with sdk_port(bus) as (port, ph):
+        yield port, ph

@@ -12,22 +12,10 @@ from dynamixel_sdk import COMM_RX_CORRUPT, COMM_RX_TIMEOUT, COMM_SUCCESS, GroupS
 from dexbot.errors import ConfigError
 from dexbot.mockbus import protocol as p
 from dexbot.mockbus.servo import HW_OVERHEATING
-from dexbot.mockbus.testing import mock_bus_factory, sdk_port  # noqa: F401  (fixture)
 from dexbot.servo.control_table import control_table
 
 A = {name: reg.address for name, reg in control_table(1240).registers.items()}
 IDS = list(range(16))
-
-
-@pytest.fixture
-def bus(mock_bus_factory, leap_hand):  # noqa: F811
-    return mock_bus_factory(leap_hand)
-
-
-@pytest.fixture
-def sdk(bus):
-    with sdk_port(bus) as (port, ph):
-        yield port, ph
 
 
 def _group(port, ph):

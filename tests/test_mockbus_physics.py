@@ -14,24 +14,13 @@ from dynamixel_sdk import COMM_SUCCESS
 from dexbot.mockbus import protocol as p
 from dexbot.mockbus.servo import HW_INPUT_VOLTAGE, HW_OVERLOAD
 from dexbot.mockbus.servo_model import CONTROL_PERIOD_S, OVERLOAD_TIME_S, PWM_FULL_SCALE
-from dexbot.mockbus.testing import mock_bus_factory, sdk_port  # noqa: F401  (fixture)
+from dexbot.mockbus.testing import sdk_port
 from dexbot.servo.control_table import control_table
 from dexbot.servo.units import to_signed
 from dexbot.sim.scene import build_scene
 
 A = {name: reg.address for name, reg in control_table(1240).registers.items()}
 IDS = list(range(16))
-
-
-@pytest.fixture
-def bus(mock_bus_factory, leap_hand):  # noqa: F811
-    return mock_bus_factory(leap_hand)
-
-
-@pytest.fixture
-def sdk(bus):
-    with sdk_port(bus) as (port, ph):
-        yield port, ph
 
 
 def _write(ph, port, sid, name, value, size):
@@ -258,7 +247,7 @@ def test_pwm_mode_drives_the_motor_model(bus, sdk, leap_hand):
                                                         rel=1e-3)
 
 
-def test_real_time_mode_keeps_up_with_the_wall_clock(mock_bus_factory, leap_hand):  # noqa: F811
+def test_real_time_mode_keeps_up_with_the_wall_clock(mock_bus_factory, leap_hand):
     bus = mock_bus_factory(leap_hand, realtime=True)
     with sdk_port(bus) as (port, ph):
         t0, s0 = time.perf_counter(), bus.time

@@ -17,24 +17,13 @@ from dynamixel_sdk import (
 
 from dexbot.mockbus import protocol as p
 from dexbot.mockbus.registers import register_map
-from dexbot.mockbus.testing import mock_bus_factory, sdk_port  # noqa: F401  (fixture)
+from dexbot.mockbus.testing import sdk_port
 from dexbot.servo.control_table import control_table
 from dexbot.servo.units import to_signed, to_unsigned
 
 XC330 = 1240
 A = {name: reg.address for name, reg in control_table(XC330).registers.items()}
 IDS = list(range(16))
-
-
-@pytest.fixture
-def bus(mock_bus_factory, leap_hand):  # noqa: F811
-    return mock_bus_factory(leap_hand)
-
-
-@pytest.fixture
-def sdk(bus):
-    with sdk_port(bus) as (port, ph):
-        yield port, ph
 
 
 def _ok(result_error, expected_error=0):
@@ -97,7 +86,7 @@ def test_initial_values_are_the_emanual_defaults_and_the_servo_map(sdk, leap_han
         assert got == value, f"{name}: read {got}, expected {value}"
 
 
-def test_present_position_is_the_simulated_joint_angle(mock_bus_factory, leap_hand):  # noqa: F811
+def test_present_position_is_the_simulated_joint_angle(mock_bus_factory, leap_hand):
     q = np.linspace(-0.2, 0.4, 16)
     bus = mock_bus_factory(leap_hand, initial_q=q)
     with sdk_port(bus) as (port, ph):
@@ -358,7 +347,7 @@ def test_clear_multi_turn_brings_present_position_within_one_turn(sdk):
 
 # -- group instructions -------------------------------------------------------------------
 @pytest.mark.parametrize("fast", [False, True])
-def test_sync_read_of_position_velocity_current_for_sixteen(mock_bus_factory, leap_hand, fast):  # noqa: F811
+def test_sync_read_of_position_velocity_current_for_sixteen(mock_bus_factory, leap_hand, fast):
     q = np.linspace(0.0, 0.3, 16)
     bus = mock_bus_factory(leap_hand, initial_q=q)
     with sdk_port(bus) as (port, ph):

@@ -9,7 +9,7 @@ import pytest
 from dynamixel_sdk import COMM_SUCCESS, GroupSyncRead, GroupSyncWrite
 
 from dexbot.mockbus.pty_server import wire_time_s
-from dexbot.mockbus.testing import mock_bus_factory, sdk_port  # noqa: F401  (fixture)
+from dexbot.mockbus.testing import sdk_port
 from dexbot.servo.control_table import control_table
 
 A = {name: reg.address for name, reg in control_table(1240).registers.items()}
@@ -31,7 +31,7 @@ def _mean_time(read, n: int) -> float:
 
 
 @pytest.mark.parametrize("wire_timing", [True, False])
-def test_return_delay_time_and_byte_times_of_a_sync_read(mock_bus_factory, leap_hand, wire_timing):  # noqa: F811
+def test_return_delay_time_and_byte_times_of_a_sync_read(mock_bus_factory, leap_hand, wire_timing):
     """16 servos at 1 Mbps with the factory Return Delay Time (250 × 2 µs): a normal sync read
     needs 16 × 0.5 ms of delays plus 366 bytes of line time, ≈ 11.7 ms."""
     bus = mock_bus_factory(leap_hand, baud=1_000_000, wire_timing=wire_timing)
@@ -46,14 +46,14 @@ def test_return_delay_time_and_byte_times_of_a_sync_read(mock_bus_factory, leap_
         assert elapsed < floor / 2
 
 
-def test_fast_sync_read_at_4_mbps_takes_its_line_time(mock_bus_factory, leap_hand):  # noqa: F811
+def test_fast_sync_read_at_4_mbps_takes_its_line_time(mock_bus_factory, leap_hand):
     bus = mock_bus_factory(leap_hand, wire_timing=True)
     with sdk_port(bus) as (port, ph):
         elapsed = _mean_time(_group(port, ph).fastSyncRead, 20)
     assert elapsed >= wire_time_s(30 + 232, 4_000_000)  # request + one 232-byte reply
 
 
-def test_a_sync_write_holds_the_line_before_the_read_behind_it(mock_bus_factory, leap_hand):  # noqa: F811
+def test_a_sync_write_holds_the_line_before_the_read_behind_it(mock_bus_factory, leap_hand):
     """The host's line carries one packet after the other: a fast sync read sent right after a
     SYNC WRITE of 16 goals is answered no sooner than all three packets' line time (57600 bps,
     so the sync write's own 16 ms stand out from the host's and the emulator's overheads)."""
