@@ -69,9 +69,12 @@ def run(args: argparse.Namespace) -> int:
     s = result.stats
     frames = s["frames"]
     per_frame_ms = 1e3 * s["frame_time_s_mean"]
+    w_q = task.planner.motion_weight
+    objective = ("‖q − q_prev‖² (ablation)" if not options.equilibrium_objective
+                 else f"‖u − ū‖² (Eq. 8) + {w_q:g}·‖q − q_prev‖² (planner.motion_weight)"
+                 if w_q > 0 else "‖u − ū‖² (Eq. 8)")
     print(f"planned {task.name}: {frames} frames ({frames / task.planner.frame_rate_hz:.2f} s "
-          f"at {task.planner.frame_rate_hz:g} Hz), objective "
-          f"{'‖u − ū‖² (Eq. 8)' if options.equilibrium_objective else '‖q − q_prev‖² (ablation)'}")
+          f"at {task.planner.frame_rate_hz:g} Hz), objective {objective}")
     print(f"  contacts: {s['contacts_initial']} at the grasp, {s['contacts_added']} added (§4.3)")
     groups = traj.header["statistics"]["max_residual_by_group"]
     worst = ", ".join(f"{g} {v:.2e}" for g, v in sorted(groups.items()))

@@ -73,8 +73,9 @@ class PlanOptions:
     """Settings of one planner run.
 
     Attributes:
-        equilibrium_objective: Eq. 8's ‖u − ū‖² (True) or the ablation's minimal motion
-            ‖q − q^{k-1}‖² (False, `--no-equilibrium-objective`).
+        equilibrium_objective: Eq. 8's ‖u − ū‖² (True; plus the task's opt-in
+            `planner.motion_weight` · ‖q − q^{k-1}‖², 0 by default) or the ablation's minimal
+            motion ‖q − q^{k-1}‖² (False, `--no-equilibrium-objective`).
         max_frames: plan only the first frames (short CI versions); None = the whole task.
         synthesis: solver settings of the per-frame NLP.
         fallback_ipopt: re-solve a frame with Ipopt when the SQP fails.
@@ -567,7 +568,8 @@ class Planner:
         if progress is not None:
             progress(0, self.n_frames)
         q_hist = [q0.copy(), q0.copy()]
-        w_u, w_q = (1.0, 0.0) if opt.equilibrium_objective else (0.0, 1.0)
+        w_u, w_q = ((1.0, float(task.planner.motion_weight)) if opt.equilibrium_objective
+                    else (0.0, 1.0))
         n_added = len(plan0.added)
         n_restuck = 0
         n_slide_frames = 0

@@ -82,8 +82,13 @@ def plan_header(task: Any, result: PlanResult, options: PlanOptions) -> dict[str
         "planner": {
             "paper": "C. K. Liu, Dextrous Manipulation from a Grasping Pose, SIGGRAPH 2009",
             "objective": "equilibrium" if options.equilibrium_objective else "min_motion",
-            "objective_formula": ("sum(((u - ubar)/tau_cap)^2)" if options.equilibrium_objective
-                                  else "sum((q - q_prev)^2) [rad^2]"),
+            "objective_formula": (
+                ("sum(((u - ubar)/tau_cap)^2)" + (
+                    f" + {float(task.planner.motion_weight):g}*sum((q - q_prev)^2) [rad^2]"
+                    if task.planner.motion_weight > 0 else ""))
+                if options.equilibrium_objective else "sum((q - q_prev)^2) [rad^2]"),
+            "motion_weight": (float(task.planner.motion_weight) if options.equilibrium_objective
+                              else None),
             "window": int(task.planner.window),
             "solver": so.solver,
             "tolerance": so.tol,

@@ -63,8 +63,11 @@ Limits (variable bounds): max(q_lo, q¹ − q̇_max Δt) ≤ q ≤ min(q_hi, q¹
 Objective (Eq. 8), dimensionless:
     w_u Σ_j ((u_j − ū_j)/τ̄_j)²  +  w_q Σ_j (q_j − q¹_j)²/(1 rad)²
     + ε [Σ_j (q_j − q¹_j)²/(1 rad)² + Σ_i (‖h_i − h_i^{t-1}‖² + ‖p_i − p_i^{t-1}‖²)/(1 cm)²].
-  The paper's objective is w_u = 1, w_q = 0. The ablation (§6, last paragraph,
-  `--no-equilibrium-objective`) is w_u = 0, w_q = 1: the minimal-motion solution, which is what
+  The paper's objective is w_u = 1, w_q = 0. A task may opt in to w_u = 1, w_q > 0
+  (`planner.motion_weight`): Eq. 8 with the hand's reshaping priced by how far the joints move
+  per frame (the paper, §5: changing the torques instead "works well in robotics
+  applications"). The ablation (§6, last paragraph, `--no-equilibrium-objective`) is
+  w_u = 0, w_q = 1: the minimal-motion solution, which is what
   a pure feasibility solve warm-started at the previous frame settles near, and which leaves
   the torques free within their caps. ε (1e-6 by default) is only a proximal regulariser that
   makes the solution unique where the constraints leave a contact point free (a capsule lying

@@ -53,7 +53,7 @@ _PHASE = {"start_s", "end_s", "state"}
 _WRENCH = {"force_N", "torque_Nm", "point_m", "start_s", "end_s"}
 _PLANNER = {"frame_rate_hz", "window", "contact_tolerance_m", "grip_force_limit_N",
             "max_added_contacts", "joint_torque_limits", "friction_margin",
-            "min_normal_force_N"}
+            "min_normal_force_N", "motion_weight"}
 
 
 class _Reader:
@@ -369,6 +369,8 @@ def _planner(r: _Reader, raw: Any) -> PlannerSettings:
                                   "planner.joint_torque_limits", r),
         friction_margin=float(margin),
         min_normal_force_N=float(fmin),
+        motion_weight=float(r.number(m.get("motion_weight", d.motion_weight),
+                                     "planner.motion_weight", nonneg=True)),
     )
 
 

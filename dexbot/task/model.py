@@ -119,6 +119,12 @@ class PlannerSettings:
         min_normal_force_N: lower bound on the normal force of every active hand contact at
             every frame of the force window [N] (a standard grasp-force margin: no contact
             carries less than the servos resolve). 0 (default) is the paper's formulation.
+        motion_weight: w_q ≥ 0 of a joint-motion term added to Eq. 8's objective,
+            Σ((u − ū)/τ̄)² + w_q Σ(q − q^{k-1})²/(1 rad)² (`dexbot.planner.synthesis`): the hand
+            still reshapes towards the equilibrium torques, but no faster than the torque saving
+            is worth; servos of low position stiffness realise the planned torques only while
+            they track the planned angles. 0 (default) is the paper's formulation; ignored by the
+            minimal-motion ablation (w_u = 0, w_q = 1).
     """
 
     frame_rate_hz: float = 30.0
@@ -129,6 +135,7 @@ class PlannerSettings:
     joint_torque_limits: bool = False
     friction_margin: float = 1.0
     min_normal_force_N: float = 0.0
+    motion_weight: float = 0.0
 
 
 @dataclass(frozen=True)
