@@ -258,7 +258,30 @@ def _hold_body(d: Design) -> str:
         "  - {force_N: [0.0, 0.3, 0.0], start_s: 0.3, end_s: 0.9}",
         "  - {torque_Nm: [0.004, 0.0, 0.0], start_s: 0.9, end_s: 1.4}",
         "planner:\n  frame_rate_hz: 30\n  window: 6\n  grip_force_limit_N: 2.0",
+        "  friction_margin: 0.5        # forces planned inside half of μ (the servos realise",
+        "                              # 80-90 % of a planned grip); feasible down to 0.25",
+        "  joint_torque_limits: true   # ... and within the servos' 0.18 N·m caps",
+        "  motion_weight: 1.0          # Eq. 8 + 1·Σ(q − q_prev)²: the hand still reshapes",
+        "                              # (0.2 rad), but not at its 6 rad/s speed limit, which",
+        "                              # the servos (1.58 N·m/rad) cannot track with the",
+        "                              # planned torques",
     ])
+
+
+_HOLD3 = [
+    ContactDesign("fingertip", "+z", (0.01, 0.022, 0.02), 15.0),
+    ContactDesign("fingertip_2", "+z", (0.01, -0.022, 0.02), 15.0),
+    ContactDesign("thumb_fingertip", "-z", (0.01, 0.0, -0.02), 15.0, (1,)),
+]
+"""hold_external's tripod: the thumb opposite the midpoint of the index and middle tips, so the
+three normal forces balance each other (a squeeze that needs no friction). `_PINCH3`'s thumb
+(31 mm along the face, outside the fingers' span from -20 to 25 mm) needs friction couples for
+any squeeze: measured with `ForcePlanner.feasibility` at the grasp, its held box needs μ·0.78
+(μ·0.85 within the 0.18 N·m caps) with gravity alone, and under the caps it withstands only
+0.9 of the 4 mN·m torque even at the full μ; this grasp needs μ·0.25 in every phase (caps on)
+and withstands 3.6× the force and 5.5× the torque at μ·0.7."""
+_HOLD3_NOMINAL = {**_PINCH3_NOMINAL, 0: -0.15, 4: -0.18, 12: 1.43}  # fingers abducted towards
+# the thumb, the thumb turned towards the middle finger
 
 
 # -- the two-finger pinch of a disc ---------------------------------------------------------------
@@ -428,8 +451,12 @@ def designs() -> dict[str, Design]:
             name="hold_external",
             header=("# Withstand external forces (§6): the hand holds a box in the air while a\n"
                     "# sideways force (0.3 N) and then a twisting torque (4 mN·m) act on it,\n"
-                    "# as when the other hand twists a lid off a bottle held by this one."),
-            body=_hold_body, **common),
+                    "# as when the other hand twists a lid off a bottle held by this one.\n"
+                    "# A tripod with the thumb opposite the midpoint of the index and middle\n"
+                    "# tips (the normal forces balance without friction; see\n"
+                    "# dexbot/planner/scenarios.py, _HOLD3, for the measured capacities)."),
+            contacts=_HOLD3, nominal=_HOLD3_NOMINAL, shape_patches=_box_faces,
+            object_guess=np.array([0.125, 0.035, 0.09]), body=_hold_body),
         "pinch_disc": _pinch_design(),
         "lift_box_heavy": _lift_design(),
     }
