@@ -130,7 +130,7 @@ def test_friction_margin_plans_inside_the_full_cone(leap_hand) -> None:
 
 # -- min_normal_force_N -----------------------------------------------------------------------
 def test_min_normal_force_bounds_every_active_contact(leap_hand) -> None:
-    base = load_task("pinch_disc")
+    base = with_margins(load_task("pinch_disc"))  # the paper's formulation (the YAML sets 0.6 N)
     contacts = detect_contacts(leap_hand, base)
     q = base.grasp_vector(leap_hand.joint_names)
     frames = range(0, base.n_frames, 4)

@@ -1,12 +1,10 @@
-"""hold_external (§6 Withstand external forces) and the opt-in `planner.motion_weight`.
+"""hold_external (§6 Withstand external forces): its grasp (the scenario's `planner.motion_weight`
+is tested in tests/test_motion_weight.py).
 
 The grasp: a tripod with the thumb opposite the midpoint of the index and middle tips. Measured
 with the §4.3 LP (`ForcePlanner.feasibility`, joint torque caps on) against the earlier tripod
 (drag_box_light's grasp held in the air, the thumb outside the fingers' span), which needed
-almost all of μ with gravity alone and could not withstand the twisting torque within the caps.
-
-The objective: Eq. 8 plus motion_weight·Σ(q − q_prev)² still reshapes the hand, but not at its
-speed limit (the paper's Eq. 8 alone moves the thumb 0.2 rad per frame, 6 rad/s)."""
+almost all of μ with gravity alone and could not withstand the twisting torque within the caps."""
 
 from __future__ import annotations
 
@@ -14,16 +12,12 @@ import copy
 import dataclasses
 
 import numpy as np
-import pytest
 import yaml
 
-from dexbot.errors import TaskError
 from dexbot.paths import configs_dir
 from dexbot.planner.contacts import detect_contacts
 from dexbot.planner.forces import ForcePlanner
-from dexbot.planner.loop import PlanOptions, plan_task
 from dexbot.task import load_task, task_from_dict
-from dexbot.task.model import PlannerSettings
 
 PHASES = {"gravity": 3, "force": 15, "torque": 35}  # frames: held, 0.3 N sideways, 4 mN·m
 
@@ -74,46 +68,3 @@ def test_the_old_tripod_needed_almost_all_of_mu(leap_hand) -> None:
 
 
 # -- planner.motion_weight --------------------------------------------------------------------
-def test_motion_weight_defaults_to_the_papers_objective() -> None:
-    assert PlannerSettings().motion_weight == 0.0
-    assert load_task("drag_box_light").planner.motion_weight == 0.0
-    assert load_task("hold_external").planner.motion_weight == 1.0
-
-
-def test_a_negative_motion_weight_is_refused() -> None:
-    raw = copy.deepcopy(raw_task("hold_external"))
-    raw["planner"]["motion_weight"] = -1.0
-    with pytest.raises(TaskError, match=r"planner\.motion_weight"):
-        task_from_dict(raw, "bad.yaml")
-
-
-def test_motion_weight_slows_the_reshaping_without_freezing_the_hand(leap_hand) -> None:
-    task = load_task("hold_external")
-    options = PlanOptions(max_frames=14)  # the forces start changing at frame 4
-
-    def run(w: float):
-        t = dataclasses.replace(task, planner=dataclasses.replace(task.planner, motion_weight=w))
-        r = plan_task(t, leap_hand, options)
-        assert r.stats["max_residual"] < 1e-6
-        return np.abs(np.diff(r.q, axis=0)).max(), np.abs(r.q - r.q[0]).max()
-
-    step0, _ = run(0.0)
-    step1, dev1 = run(1.0)
-    speed_limit = 6.0 * task.dt_s  # hardware/leap_hand/servo_map.yaml: 6 rad/s
-    assert step0 == pytest.approx(speed_limit, rel=1e-3)  # Eq. 8 alone: at the speed limit
-    assert step1 < 0.2 * speed_limit
-    assert dev1 > 0.05  # [rad]: the hand still reshapes (the ablation moves it < 1e-5 rad)
-
-
-def test_the_plan_header_records_the_motion_weight(tmp_path, capsys) -> None:
-    import json
-
-    from dexbot.cli import main
-
-    out = tmp_path / "hold.npz"
-    assert main(["plan", "hold_external", "-o", str(out), "--frames", "3", "--quiet"]) == 0
-    assert "planner.motion_weight" in capsys.readouterr().out
-    header = json.loads(str(np.load(out)["header_json"]))
-    assert header["planner"]["objective"] == "equilibrium"
-    assert header["planner"]["motion_weight"] == 1.0
-    assert "1*sum((q - q_prev)^2)" in header["planner"]["objective_formula"]

@@ -14,9 +14,11 @@ World set-ups (the base pose is the URDF root "base"; the palm faces the base +x
 fingers extend along base +z when straight, the thumb along base +y):
     palm down: base rotated +90° about world y, so base +x (palm normal) points down (world −z)
         and base +z points along world +x; the table top is the world plane z = 0.
-    pinch line vertical: the base turned so that the thumb–index line is world z (thumb
-        below): gravity then exerts no torque about that line, the one torque two point
-        contacts cannot resist.
+    disc face up (pinch_disc): the base turned so that the disc's axis is world +z and the
+        middle fingertip, at the centre of the lower face, carries the disc's weight; the
+        thumb–index line is then horizontal and the weight passes through the middle contact,
+        so it exerts no torque about that line (the one torque two point contacts cannot
+        resist) and needs no friction on the rim.
 """
 
 from __future__ import annotations
@@ -286,7 +288,9 @@ _HOLD3_NOMINAL = {**_PINCH3_NOMINAL, 0: -0.15, 4: -0.18, 12: 1.43}  # fingers ab
 
 # -- the two-finger pinch of a disc ---------------------------------------------------------------
 DISC_RADIUS_M = 0.015
-DISC_THICKNESS_M = 0.008
+DISC_THICKNESS_M = 0.016
+DISC_MASS_KG = 0.05
+DISC_TURN_DEG = 15.0
 
 
 def _disc_patches(d: Design) -> dict[str, Patch]:
@@ -372,23 +376,28 @@ def _lift_design() -> Design:
 def _pinch_body(d: Design) -> str:
     assert d.solution is not None
     s = d.solution
-    line = d.object_rot @ (s.p[0] - s.p[1])
-    line /= np.linalg.norm(line)
-    axis = np.cross(line, [0.0, 0.0, 1.0])
-    Rb = Rotation.from_rotvec(axis / np.linalg.norm(axis) * math.asin(np.linalg.norm(axis)))
-    turn = d.params.get("turn_deg", 20.0)
+    # the base turned (least rotation) so that the disc's axis, object z, is world +z: the
+    # middle fingertip on the lower face (−z) then carries the weight
+    a = d.object_rot[:, 2]
+    axis = np.cross(a, [0.0, 0.0, 1.0])
+    Rb = Rotation.from_rotvec(axis / np.linalg.norm(axis)
+                              * math.atan2(float(np.linalg.norm(axis)), float(a[2])))
+    turn = d.params.get("turn_deg", DISC_TURN_DEG)
     R1 = d.object_rot @ Rotation.from_rotvec([0.0, 0.0, math.radians(turn)]).as_matrix()
     return "\n".join([
         _hand_block(Rb.as_matrix(), np.array([0.0, 0.0, 0.1])), _grasp_block(s.q),
         "object:\n  name: disc\n  shape: cylinder\n"
-        f"  radius_m: {DISC_RADIUS_M}\n  height_m: {DISC_THICKNESS_M}\n  mass_kg: 0.01\n"
+        f"  radius_m: {DISC_RADIUS_M}\n  height_m: {DISC_THICKNESS_M}\n"
+        f"  mass_kg: {DISC_MASS_KG}\n"
         f"  friction: 1.0\n  position_m: {_vec(s.object_pos)}   # hand-base frame\n"
         f"  orientation: {{quat_wxyz: {_quat(d.object_rot)}}}   # disc axis = object z",
         f"trajectory:   # {turn:g}° about the disc's own axis, centre fixed",
         "  keyframes:",
         f"    - {{time_s: 1.0, orientation: {{quat_wxyz: {_quat(R1)}}}}}",
         "    - {time_s: 1.2}",
-        "planner:\n  frame_rate_hz: 30\n  window: 6\n  grip_force_limit_N: 1.5",
+        "planner:\n  frame_rate_hz: 30\n  window: 6\n  grip_force_limit_N: 1.5\n"
+        "  min_normal_force_N: 0.6     # every contact well above the servos' resolution\n"
+        "  motion_weight: 1.0    # keep the hand from wandering where ‖u − ū‖² is flat",
     ])
 
 
@@ -400,12 +409,19 @@ def _pinch_design() -> Design:
     return Design(
         name="pinch_disc",
         header=("# Two-finger pinch: roll a small disc (Liu 2009, §6 Rotate, Fig. 5b). The disc\n"
-                "# turns 20° about its own axis; the thumb and index contacts roll: their points\n"
-                "# move in opposite directions on the rim and on the fingertips. Two point\n"
-                "# contacts cannot resist a torque about the line between them (no torsional\n"
-                "# friction in the model), so the middle fingertip steadies the disc at the\n"
-                "# centre of its face, where it only spins. The hand is turned so that the\n"
-                "# thumb–index line is vertical."),
+                "# (30 mm across, 16 mm thick, 50 g) turns 15° about its own axis; the thumb and\n"
+                "# index contacts roll: their points move in opposite directions on the rim and\n"
+                "# on the fingertips. Two point contacts cannot resist a torque about the line\n"
+                "# between them (no torsional friction in the model), so the middle fingertip\n"
+                "# steadies the disc at the centre of its face, where it only spins. The hand is\n"
+                "# turned so that the disc lies face up on the middle fingertip, which carries\n"
+                "# its weight: gravity then acts through the middle contact, not on the rim's\n"
+                "# friction. Every contact carries ≥ 0.6 N (planner.min_normal_force_N) and the\n"
+                "# synthesis keeps the hand near its previous pose (planner.motion_weight):\n"
+                "# without them the simulated servos drop the disc (10 g, 8 mm, 20°, thumb–index\n"
+                "# line vertical, 16-30 mN per contact in the first design). 15°, not the first\n"
+                "# design's 20°: in simulation the disc tilts about its in-plane axes as the tips\n"
+                "# roll (3.6° at 15°, 5.6° at 20°; the target is 5°)."),
         contacts=[ContactDesign("fingertip", "rim", (DISC_RADIUS_M, 0.0, 0.0), 60.0, (2,)),
                   ContactDesign("thumb_fingertip", "rim", (-DISC_RADIUS_M, 0.0, 0.0), 60.0, (2,)),
                   ContactDesign("fingertip_2", "-z", (0.0, 0.0, -h), 60.0, (0, 1))],
