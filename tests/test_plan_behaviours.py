@@ -8,6 +8,9 @@
 
 from __future__ import annotations
 
+import dataclasses
+import math
+
 import numpy as np
 import pytest
 from plan_checks import check_plan
@@ -92,9 +95,10 @@ def test_two_finger_lift_keeps_the_pinch_line_on_the_centre_of_mass(leap_hand):
 
 def test_heavy_lift_adds_a_contact_that_the_synthesis_establishes(leap_hand):
     """lift_box_heavy (§4.3, §6 Translate): with the joint torque caps the three fingertips
-    cannot hold the 180 g box once the table lets go at 0.3 s (frame 9); §4.3 adds a contact
-    on the thumb's middle phalanx, next to the thumb tip (the most loaded contact), at the
-    window's last frame; the synthesis closes its gap by then and every equation holds."""
+    cannot hold the 210 g box once the table lets go at 0.3 s (frame 9), not even with the
+    full μ; §4.3 adds a contact on the thumb's middle phalanx, next to the thumb tip (the most
+    loaded contact), at the window's last frame; the synthesis closes its gap by then and every
+    equation holds."""
     from dexbot.planner.contacts import detect_contacts
     from dexbot.planner.forces import ForcePlanner
 
@@ -116,7 +120,11 @@ def test_heavy_lift_adds_a_contact_that_the_synthesis_establishes(leap_hand):
     # ... and the fingertips alone cannot hold the box after lift-off, with the dip they can
     fp = ForcePlanner(task, leap_hand)
     initial = detect_contacts(leap_hand, task)
+    assert task.planner.friction_margin < 1.0
     assert not fp.feasibility(lift_off, initial).feasible
+    full_mu = dataclasses.replace(task, planner=dataclasses.replace(task.planner,
+                                                                    friction_margin=1.0))
+    assert not ForcePlanner(full_mu, leap_hand).feasibility(lift_off, initial).feasible
     # the receding slack: the gap E(q)h − E(s)p shrinks to zero by the established frame
     kin, H = leap_hand.kinematics, task.base_matrix()
     gaps = {}
@@ -137,3 +145,25 @@ def test_heavy_lift_adds_a_contact_that_the_synthesis_establishes(leap_hand):
     r = check_plan(traj, task, leap_hand)
     assert r.cone_excess_N < 1e-9 and r.eq6_m < 1e-6 and r.eq7_static_m < 1e-6
     assert r.eq5_Nm < 1e-3 and r.u_limit_Nm < 1e-6
+
+
+def test_heavy_lift_holds_the_box_in_simulation_with_the_added_contact(leap_hand, tmp_path):
+    """The whole lift_box_heavy plan, executed in MuJoCo through the in-process servo model:
+    the added thumb_dip contact touches and carries force once established, and the box stays
+    within the targets of issue 7; streamed as positions only (u = 0) the box is dropped."""
+    from dexbot.sim.validate import ValidationOptions, load_for_validation, validate
+
+    task = load_task("lift_box_heavy")
+    options = PlanOptions()
+    result = plan_task(task, leap_hand, options)
+    path = to_trajectory(leap_hand, task, result, options).save(tmp_path / "heavy.npz")
+    traj, hand, task = load_for_validation(path)
+    r = validate(traj, hand, task, ValidationOptions(bus="inprocess"), str(path))
+    assert r.targets_met and not r.dropped, r.lines()
+    assert r.max_pos_err_m < 0.005 and r.max_rot_err_rad < math.radians(5.0)
+    dip = r.contact_links.index("thumb_dip")
+    held = r.t > 0.35  # after the lift-off at 0.3 s
+    assert np.median(r.link_normal_force_N[held, dip]) > 0.2, r.lines()
+    loose = validate(traj, hand, task, ValidationOptions(bus="inprocess", torque=False),
+                     str(path))
+    assert loose.dropped

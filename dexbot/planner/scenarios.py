@@ -325,37 +325,58 @@ def _lift_body(d: Design) -> str:
         f"    - {{time_s: 1.2, position_m: {_vec(top)}}}",
         _table(_bottom(d), phases),
         "planner:\n  frame_rate_hz: 30\n  window: 6\n  contact_tolerance_m: 0.0003\n"
-        "  joint_torque_limits: true   # grip from the servos' 0.18 N·m caps (force_qp.py)",
+        "  joint_torque_limits: true   # grip from the servos' 0.18 N·m caps (force_qp.py)"
+        + _margin_line(d),
     ])
 
 
+def _margin_line(d: Design) -> str:
+    s = d.params.get("friction_margin")
+    if s is None:
+        return ""
+    return (f"\n  friction_margin: {s:g}   # plan the hand contacts with μ·{s:g}: "
+            "their forces lie inside the cone")
+
+
 def _lift_design() -> Design:
-    """Index and middle fingertips on the top face, the thumb's below, opposite their midpoint;
-    the thumb's middle phalanx (thumb_dip) 2 mm from the bottom face on the thumb's side, near
-    the face's upper edge: the link §4.3's closest-point rule picks next to the thumb tip, the
-    most loaded contact (its normal force balances both fingers').
+    """Index and middle fingertips on the top face, the thumb's below, opposite their midpoint
+    (and the box's centre of mass); the thumb's middle phalanx (thumb_dip) 2 mm from the bottom
+    face on the thumb's side, near the face's upper edge: the link §4.3's closest-point rule
+    picks next to the thumb tip, the most loaded contact (its normal force balances both
+    fingers'). The targets are weighted 0.1 (not the default 0.01), so the IK keeps the thumb
+    opposite the fingers' midpoint (object y −2 mm) instead of under the index (y +12 mm).
 
     Measured with the torque-cap rows at the grasp (`ForcePlanner.feasibility`, bisection on
-    the mass): the three fingertips hold at most 0.154 kg (the index/middle knuckles, 125 mm
-    of lever at 0.18 N·m, cap each finger's push at about 1.5 N and the thumb's joint 14, 93
-    mm, at 2.0 N), with thumb_dip 0.212 kg: the 0.18 kg box needs exactly that one contact.
-    The synthesis establishes it by rolling the thumb about its own axis (joint 13 turns
-    about 0.7 rad over the five frames), so that the dip's distal end comes down onto the face;
-    the thumb's flexion joints alone cannot, with its tip stuck. The box does not move
+    the mass, frame 12): the three fingertips hold at most 0.198 kg at the full μ = 0.8 and
+    0.144 kg at the planned μ·0.8, with thumb_dip 0.323 kg and 0.263 kg. So the 0.21 kg box
+    is too heavy for the fingertips even at the full μ, and the four contacts hold it with the
+    planned cones (`friction_margin` 0.8) inside the real ones. The synthesis establishes the
+    contact by rolling the thumb about its own axis (joint 13 turns 0.65 rad over the five
+    frames, at the 6 rad/s speed limit), so that the dip's distal end comes down onto the
+    face; it then carries 0.3 N in the plan and 0.4-0.5 N in simulation. The box does not move
     (lift-off): with the wrist fixed, a finger holding two sticking contacts cannot carry the
-    box along. Fragile: a grasp with the dip over the face's middle (a taller box) or 0.5-1 mm
-    from it fails at the first frames after the addition (joint 13 at its speed limit)."""
-    d_params = {"mass_kg": 0.18, "lift_m": 0.0, "clearance_m": 2e-3}
+    box along.
+
+    What failed in simulation (`dexbot validate`): the earlier grasp (targets weighted 0.01,
+    thumb under the index, 7 mm below the fingertips) with a 0.18 kg box and μ planned in full:
+    the dip touched (−0.1 mm) but carried ~0 of its planned 0.25 N, the box tilted and swung
+    about the index–thumb line (40 mm, 102°); with friction_margin 0.8 or 0.9 there, §4.3 adds
+    a second contact (the index's middle phalanx) the synthesis cannot close. This grasp: μ
+    planned in full (margin 1) drops the box; 0.22 kg drops it with a margin of 0.7 or 0.8 (the
+    index knuckle at its cap)."""
+    d_params = {"mass_kg": 0.21, "lift_m": 0.0, "clearance_m": 2e-3, "friction_margin": 0.8}
     return Design(
         name="lift_box_heavy",
-        header=("# Lift-off of a box too heavy for its grasp (Liu 2009, §6 Translate, §4.3).\n"
-                "# Thumb, index and middle fingertips pinch a 180 g box resting on the table;\n"
-                "# at 0.3 s the table stops carrying it (a lift-off: the box stays in place).\n"
-                "# With the joint torque caps (0.18 N·m) the fingertips hold at most 154 g, so\n"
-                "# §4.3 adds a contact on the thumb's middle phalanx (thumb_dip, 2 mm from the\n"
+        header=("# Lift-off of a box too heavy for its grasp's fingertips (Liu 2009, §6\n"
+                "# Translate, §4.3). Thumb, index and middle fingertips pinch a 210 g box\n"
+                "# resting on the table; at 0.3 s the table stops carrying it (a lift-off: the\n"
+                "# box stays in place). With the joint torque caps (0.18 N·m) the fingertips\n"
+                "# hold at most 198 g even at the full μ (144 g at the planned μ·0.8), so §4.3\n"
+                "# adds a contact on the thumb's middle phalanx (thumb_dip, 2 mm from the\n"
                 "# bottom face at the grasp) next to the thumb tip, the most loaded contact;\n"
                 "# the synthesis closes its gap (receding slack) by the window's last frame,\n"
-                "# rolling the thumb about its axis; the four contacts then hold it to 1.2 s."),
+                "# rolling the thumb about its axis; the four contacts then hold it to 1.2 s\n"
+                "# (they could hold 263 g with the planned cones)."),
         contacts=[
             ContactDesign("fingertip", "+z", (0.0, 0.022, 0.02), 5.0),
             ContactDesign("fingertip_2", "+z", (0.0, -0.022, 0.02), 5.0),
@@ -368,6 +389,7 @@ def _lift_design() -> Design:
         body=_lift_body,
         shape_patches=_box_faces,
         object_guess=np.array([0.1, 0.02, 0.09]),
+        target_weight=0.1,
         params=d_params,
         box_half=np.array([0.045, 0.05, 0.02]),
     )
