@@ -1,6 +1,7 @@
 """Force-planning benchmark: one window step (4 hand contacts, n = 6) and the §4.3 LP test.
 
-Scenario: configs/lift_box.yaml (the box lifted 5 cm) held by four contacts, the grasp's two
+Scenario: tests/data/pinch_lift_box.yaml (a thumb–index pinch, the box lifted 5 cm; it was
+configs/lift_box.yaml before that scenario became a tripod) held by four contacts, the grasp's two
 fingertips plus the two contacts §4.3 proposes next to them (index middle phalanx, thumb
 middle phalanx), all carrying force from frame 0. The planner steps through every frame as the
 hand synthesis would call it (each step warm-started from the last); the median excludes
@@ -15,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -23,6 +25,8 @@ from dexbot.planner.forces import ForcePlanner
 from dexbot.robot import Hand
 from dexbot.task import load_task
 
+PINCH_TASK = Path(__file__).resolve().parents[1] / "tests" / "data" / "pinch_lift_box.yaml"
+
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
@@ -30,7 +34,7 @@ def main() -> int:
     args = parser.parse_args()
 
     hand = Hand.load("leap_hand")
-    task = load_task("lift_box")
+    task = load_task(PINCH_TASK)
     planner = ForcePlanner(task, hand, window=6)
     q = task.grasp_vector(hand.joint_names)
     contacts = detect_contacts(hand, task)

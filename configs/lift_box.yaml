@@ -1,50 +1,57 @@
-# Lift a light box held by the thumb and index fingertips (Liu 2009, §6 Translate: lifting).
-# The palm faces down; the box (4 cm thick along the pinch axis) hangs between the rounded
-# ends of the two fingertip capsules and is lifted 5 cm in 1 s, then held. The box reaches
-# 2 cm past the fingertips towards the palm (the contacts are off its centre along the
-# vertical, where gravity makes no torque about them), so the index finger's middle phalanx
-# (dip) lies 5 mm above the same face: the link §4.3 adds when the box is too heavy.
-# The grasp was solved numerically by dexbot.task.pinch_grasp (python -m dexbot.task.pinch_grasp):
-# the two contact points lie on one line along the pinch axis through the box centre, 40 mm
-# apart, each fingertip tilted 12° onto its rounded end; tests/test_task_configs.py checks
-# that exactly these two capsules touch the box.
+# Lift a 100 g box 2 cm and hold it (Liu 2009, §6 Translate: lifting), palm
+# down. The drag scenarios' input pose ("we also apply the same input pose to
+# generate lifting motion") holds a box of their size in the air: index and
+# middle fingertips on one 10 × 6 cm face, 22 mm either side of the centre of
+# mass, the thumb's on the opposite face opposite their midpoint, all three
+# 12–13 mm above the centre of mass, so the box hangs below its contacts.
+# Three point contacts not on one line resist a torque about every axis; a
+# two-point pinch cannot (no torsional friction): the former thumb–index pinch
+# let the box swing about the line between the tips and drop. Friction carries
+# the weight, planned inside 70 % of μ with at least 0.3 N per contact, since
+# the servos realise less than the planned grip. The lift is 2 cm in 2 s: the
+# fingers keep their torques near the grasp's by rolling their tips far (the
+# index DIP flexes 1.15 rad while its PIP extends 0.8 rad), which slips in
+# simulation when faster (2 cm in 1 s drops the box; in 1.5 s: 4.7°
+# orientation error) or longer (3 cm in 2 s drops it).
 name: lift_box
-description: Lift a 100 g box 5 cm with a thumb-index pinch, palm down.
 hand:
   name: leap_hand
-  base_position_m: [0.0, 0.0, 0.25]
-  base_orientation: {axis_angle: {axis: [0, 1, 0], angle_deg: 90}}   # palm (base +x) down
+  base_position_m: [-0.0950658, -0.0272277, 0.22689]
+  base_orientation: {quat_wxyz: [0.707106781, 0.0, 0.707106781, 0.0]}
 grasp:
-  joint_angles_rad:
-    "0": -0.056821369
-    "1": 0.911520483
-    "2": 0.463554519
-    "3": 0.404495121
-    "4": 0.0
-    "5": 0.9
-    "6": 0.5
-    "7": 0.3
-    "8": 0.0
-    "9": 0.9
-    "10": 0.5
-    "11": 0.3
-    "12": 1.314473462
-    "13": 0.339010352
-    "14": 0.261439273
-    "15": 0.513328893
+  joint_angles_rad:   # found by dexbot.planner.scenarios (IK)
+    "0": -0.042614
+    "1": 0.884648
+    "2": 0.505128
+    "3": 0.307617
+    "4": -0.061634
+    "5": 0.884610
+    "6": 0.503737
+    "7": 0.306744
+    "8": 0.000000
+    "9": 0.900000
+    "10": 0.500000
+    "11": 0.300000
+    "12": 1.484750
+    "13": 0.377680
+    "14": 0.356731
+    "15": 0.432993
 object:
   name: box
   shape: box
-  size_m: [0.09, 0.05, 0.04]       # x (away from the palm), y, z (pinch axis)
+  size_m: [0.06, 0.1, 0.04]
   mass_kg: 0.1
   friction: 0.8
-  position_m: [0.115, 0.05021797, 0.091272242]   # hand-base frame, t = 0
-trajectory:                         # hand-base frame; world up is base -x
-  boundary: rest
+  position_m: [0.14689, 0.0272277, 0.0950658]   # hand-base frame
+
+trajectory:   # hand-base frame; 20 mm along base -x (world up) from 0.2 s to 2.2 s
   keyframes:
-    - {time_s: 1.0, position_m: [0.065, 0.05021797, 0.091272242]}
-    - {time_s: 1.5, position_m: [0.065, 0.05021797, 0.091272242]}
+    - {time_s: 0.2, position_m: [0.14689, 0.0272277, 0.0950658]}
+    - {time_s: 2.2, position_m: [0.12689, 0.0272277, 0.0950658]}
+    - {time_s: 2.5, position_m: [0.12689, 0.0272277, 0.0950658]}
 planner:
   frame_rate_hz: 30
   window: 6
-  contact_tolerance_m: 0.001
+  contact_tolerance_m: 0.0003
+  friction_margin: 0.7      # forces planned inside 70 % of μ (the servos realise less)
+  min_normal_force_N: 0.3   # every contact at least 0.3 N

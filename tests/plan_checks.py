@@ -194,3 +194,23 @@ def assert_plan_physical(traj: Trajectory, task, hand, tol_m: float = 1e-6,
     assert r.qd_limit_rad_s <= 1e-6, f"q̇ over its limit by {r.qd_limit_rad_s:.3g} rad/s"
     assert r.u_limit_Nm <= 1e-9, f"|u| over its cap by {r.u_limit_Nm:.3g} N·m"
     return r
+
+
+def plan_and_validate(name: str, hand, tmp_path):
+    """Plan task `name` with the default options, save it, and validate it in-process twice:
+    with the planned torques and as positions only. Returns (torque run, positions-only run)."""
+    from dexbot.planner.loop import PlanOptions, plan_task
+    from dexbot.planner.output import to_trajectory
+    from dexbot.sim.validate import ValidationOptions, load_for_validation, validate
+    from dexbot.task import load_task
+
+    task = load_task(name)
+    options = PlanOptions()
+    result = plan_task(task, hand, options)
+    path = to_trajectory(hand, task, result, options).save(tmp_path / f"{name}.npz")
+    traj, hand, task = load_for_validation(path)
+    torque = validate(traj, hand, task, ValidationOptions(bus="inprocess"), str(path))
+    positions = validate(
+        traj, hand, task, ValidationOptions(bus="inprocess", torque=False), str(path)
+    )
+    return torque, positions

@@ -98,7 +98,7 @@ def test_planner_rejects_a_minimum_above_the_grip_limit(leap_hand) -> None:
 
 # -- friction_margin --------------------------------------------------------------------------
 def test_friction_margin_plans_inside_the_full_cone(leap_hand) -> None:
-    base = load_task("lift_box")
+    base = with_margins(load_task("lift_box"))  # the tripod lift with the paper's cones
     contacts = detect_contacts(leap_hand, base)
     q = base.grasp_vector(leap_hand.joint_names)
     frames = range(0, base.n_frames, 3)

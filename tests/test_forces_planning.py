@@ -5,25 +5,28 @@ and smoother forces than the same constraints without Eq. 3."""
 from __future__ import annotations
 
 import copy
+from pathlib import Path
 
 import numpy as np
 import pytest
 import yaml
 
 from dexbot.errors import InfeasibleWrenchError, PlanningError
-from dexbot.paths import configs_dir
 from dexbot.planner.contacts import detect_contacts, make_contact
 from dexbot.planner.forces import ForcePlanner
 from dexbot.robot import GRAVITY_M_S2 as G
 from dexbot.task import load_task, task_from_dict
 
+PINCH = Path(__file__).parent / "data" / "pinch_lift_box.yaml"
+"""A thumb–index pinch lifting a 100 g box 5 cm (the former configs/lift_box.yaml)."""
+
 
 def lift_raw() -> dict:
-    return yaml.safe_load((configs_dir() / "lift_box.yaml").read_text())
+    return yaml.safe_load(PINCH.read_text())
 
 
 def table_lift(mass: float, grip: float, rise_m: float = 0.05, rise_s: float = 1.0) -> dict:
-    """lift_box, but the box starts on a table (its bottom face) and leaves it at 0.3 s."""
+    """The pinch lift, but the box starts on a table (its bottom face) and leaves it at 0.3 s."""
     raw = lift_raw()
     raw["object"]["mass_kg"] = mass
     raw["planner"]["grip_force_limit_N"] = grip
@@ -49,18 +52,20 @@ def plan_all(planner, contacts, q, frames):
     return plans
 
 
-def test_light_box_lifts_with_its_initial_contacts(leap_hand) -> None:
-    task = load_task("lift_box")
+@pytest.mark.parametrize(("name", "n_contacts"), [(PINCH, 2), ("lift_box", 3)],
+                         ids=["pinch", "lift_box"])
+def test_light_box_lifts_with_its_initial_contacts(leap_hand, name, n_contacts: int) -> None:
+    task = load_task(name)
     contacts = detect_contacts(leap_hand, task)
     planner = ForcePlanner(task, leap_hand)
     assert planner.grip_force_limit_N == leap_hand.servo_map.grip_force_limit_N == 30.0
     q = task.grasp_vector(leap_hand.joint_names)
     plans = plan_all(planner, contacts, q, range(task.n_frames))
     assert all(not p.added for p in plans)
-    assert all(len(p.contacts) == 2 for p in plans)
+    assert all(len(p.contacts) == n_contacts for p in plans)
     for p in plans:
         assert np.all(p.diagnostics.residual < 1e-9)
-        # the two fingertips carry the weight and the lift's inertia between them
+        # the fingertips carry the weight and the lift's inertia between them
         states = task.object_states(p.frames)
         need = task.object.mass_kg * (states.acceleration_m_s2[:, 2] + G)
         assert np.allclose(p.forces_world[:, :, 2].sum(axis=0), need, atol=1e-9)
@@ -172,7 +177,7 @@ def test_planned_forces_are_smoother_than_without_eq3() -> None:
 
 @pytest.mark.parametrize("window", [5, 10])
 def test_any_window_from_5_to_10_works(leap_hand, window: int) -> None:
-    task = load_task("lift_box")
+    task = load_task(PINCH)
     planner = ForcePlanner(task, leap_hand, window=window)
     contacts = detect_contacts(leap_hand, task)
     plan = None
@@ -184,7 +189,7 @@ def test_any_window_from_5_to_10_works(leap_hand, window: int) -> None:
 
 
 def test_replanning_is_repeatable_and_warm_start_changes_nothing(leap_hand) -> None:
-    task = load_task("lift_box")
+    task = load_task(PINCH)
     contacts = detect_contacts(leap_hand, task)
     a = ForcePlanner(task, leap_hand)
     for k in range(12):
@@ -199,7 +204,7 @@ def test_replanning_is_repeatable_and_warm_start_changes_nothing(leap_hand) -> N
 
 
 def test_previous_forces_anchor_the_first_frame(leap_hand) -> None:
-    task = load_task("lift_box")
+    task = load_task(PINCH)
     contacts = detect_contacts(leap_hand, task)
     planner = ForcePlanner(task, leap_hand)
     base = planner.plan(0, contacts, commit=False)

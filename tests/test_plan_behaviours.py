@@ -10,10 +10,11 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
-from plan_checks import check_plan
+from plan_checks import check_plan, plan_and_validate
 
 from dexbot.planner.loop import PlanOptions, plan_task
 from dexbot.planner.output import to_trajectory
@@ -76,10 +77,11 @@ def test_pinch_rolls_the_disc(leap_hand):
 
 
 def test_two_finger_lift_keeps_the_pinch_line_on_the_centre_of_mass(leap_hand):
-    """lift_box: two point contacts cannot resist torque about their line; the synthesis'
-    "line" row keeps rolling from moving that line off the centre of mass (it used to fail
-    at frame 2 with 1e-5 N·m about the line)."""
-    task = load_task("lift_box")
+    """The thumb–index pinch (tests/data/pinch_lift_box.yaml, formerly configs/lift_box.yaml):
+    two point contacts cannot resist torque about their line; the synthesis' "line" row keeps
+    rolling from moving that line off the centre of mass (it used to fail at frame 2 with
+    1e-5 N·m about the line)."""
+    task = load_task(Path(__file__).parent / "data" / "pinch_lift_box.yaml")
     options = PlanOptions(max_frames=12)
     result = plan_task(task, leap_hand, options)
     assert result.stats["frames"] == 12 and result.stats["contacts_added"] == 0
@@ -151,19 +153,10 @@ def test_heavy_lift_holds_the_box_in_simulation_with_the_added_contact(leap_hand
     """The whole lift_box_heavy plan, executed in MuJoCo through the in-process servo model:
     the added thumb_dip contact touches and carries force once established, and the box stays
     within the targets of issue 7; streamed as positions only (u = 0) the box is dropped."""
-    from dexbot.sim.validate import ValidationOptions, load_for_validation, validate
-
-    task = load_task("lift_box_heavy")
-    options = PlanOptions()
-    result = plan_task(task, leap_hand, options)
-    path = to_trajectory(leap_hand, task, result, options).save(tmp_path / "heavy.npz")
-    traj, hand, task = load_for_validation(path)
-    r = validate(traj, hand, task, ValidationOptions(bus="inprocess"), str(path))
+    r, loose = plan_and_validate("lift_box_heavy", leap_hand, tmp_path)
     assert r.targets_met and not r.dropped, r.lines()
     assert r.max_pos_err_m < 0.005 and r.max_rot_err_rad < math.radians(5.0)
     dip = r.contact_links.index("thumb_dip")
     held = r.t > 0.35  # after the lift-off at 0.3 s
     assert np.median(r.link_normal_force_N[held, dip]) > 0.2, r.lines()
-    loose = validate(traj, hand, task, ValidationOptions(bus="inprocess", torque=False),
-                     str(path))
     assert loose.dropped

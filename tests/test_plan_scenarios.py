@@ -19,7 +19,7 @@ from dexbot.task import load_task
 from dexbot.trajectory import Trajectory
 
 SCENARIOS = ["drag_box_light", "drag_box_heavy", "pivot_box", "press_sponge", "hold_external",
-             "pinch_disc", "lift_box_heavy"]
+             "pinch_disc", "lift_box_heavy", "lift_box"]
 SHORT = 14  # frames: CI plans the start of each scenario, the benchmark all of it
 
 

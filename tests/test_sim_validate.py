@@ -16,6 +16,7 @@ import re
 import mujoco
 import numpy as np
 import pytest
+from plan_checks import plan_and_validate
 from scipy.spatial.transform import Rotation
 
 from dexbot.cli import main
@@ -111,6 +112,18 @@ def test_the_mock_bus_and_the_in_process_servo_model_agree(through_mock_bus, in_
     assert np.abs(a.q - b.q).max() <= 1.01 * tick
     assert np.abs(a.current_A - b.current_A).max() <= 2e-3  # [A]
     assert a.max_pos_err_m == pytest.approx(b.max_pos_err_m, rel=0.02)
+
+
+def test_the_tripod_lift_meets_the_targets_and_positions_only_drops_it(leap_hand, tmp_path):
+    """lift_box (§6 Translate: lifting): three fingertips lift a 100 g box 2 cm in the air,
+    friction carrying its weight. With the planned torques it follows the plan within the
+    targets; played as positions only the fingers do not squeeze it enough and it slides out."""
+    r, u0 = plan_and_validate("lift_box", leap_hand, tmp_path)
+    assert r.playback.reason == "completed"
+    assert r.targets_met, r.lines()
+    assert r.object_pos[-1, 2] - r.object_pos[0, 2] == pytest.approx(0.02, abs=0.003)  # up
+    assert u0.dropped and not u0.targets_met
+    assert u0.max_pos_err_m > 10 * r.max_pos_err_m
 
 
 def test_a_hand_that_lets_go_drops_the_object(leap_hand, tmp_path):

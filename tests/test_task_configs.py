@@ -4,6 +4,7 @@ initial-contact detection (§3) is right on the default hand."""
 from __future__ import annotations
 
 import copy
+from pathlib import Path
 
 import mujoco
 import numpy as np
@@ -17,6 +18,8 @@ from dexbot.task import load_task, task_from_dict, to_scene_object
 from dexbot.task.pinch_grasp import solve_pinch
 
 CONFIGS = sorted(configs_dir().glob("*.yaml"))
+PINCH = Path(__file__).parent / "data" / "pinch_lift_box.yaml"
+"""The two-fingertip pinch that was configs/lift_box.yaml: the tests' two-contact task."""
 
 
 def test_readme_lists_every_task() -> None:
@@ -37,8 +40,36 @@ def test_every_task_loads_and_its_grasp_touches(path, leap_hand) -> None:
         assert abs(c.normal @ c.tangent) < 1e-12
 
 
-def test_lift_box_grasp_is_a_thumb_index_pinch(leap_hand) -> None:
+def test_lift_box_grasp_is_a_tripod_above_the_centre_of_mass(leap_hand) -> None:
+    """lift_box: thumb against index and middle fingertips, on opposite faces (object z), the
+    thumb opposite the fingers' midpoint (the three points are not on one line), every contact
+    above the centre of mass (object -x is world up), the box's world vertical the first
+    tangent of each friction pyramid."""
     task = load_task("lift_box")
+    contacts = detect_contacts(leap_hand, task)
+    assert sorted(c.link for c in contacts) == ["fingertip", "fingertip_2", "thumb_fingertip"]
+    by = {c.link: c for c in contacts}
+    assert np.allclose(by["fingertip"].normal, [0, 0, 1])
+    assert np.allclose(by["fingertip_2"].normal, [0, 0, 1])
+    assert np.allclose(by["thumb_fingertip"].normal, [0, 0, -1])
+    # index and middle 22 mm either side of the centre of mass, the thumb opposite their midpoint
+    assert by["fingertip"].p[1] == pytest.approx(0.022, abs=1e-6)
+    assert by["fingertip_2"].p[1] == pytest.approx(-0.022, abs=1e-6)
+    assert by["thumb_fingertip"].p[1] == pytest.approx(0.0, abs=1e-6)
+    R_o, _ = task.object_pose_world(0)
+    for c in contacts:
+        assert (R_o @ c.p)[2] > 0.01  # above the centre of mass, in the world
+        assert np.allclose(R_o @ c.tangent, [0, 0, 1], atol=1e-9)
+    # the grasp is the drag scenarios' input pose, re-derived (dexbot.planner.scenarios)
+    from dexbot.planner.scenarios import designs, solve
+
+    sol = solve(designs()["lift_box"], leap_hand)
+    assert np.allclose(sol.q, task.grasp_vector(leap_hand.joint_names), atol=1e-6)
+    assert np.allclose(sol.object_pos, task.object.pose.position_m, atol=1e-6)
+
+
+def test_pinch_grasp_is_a_thumb_index_pinch(leap_hand) -> None:
+    task = load_task(PINCH)
     contacts = detect_contacts(leap_hand, task)
     assert sorted(c.link for c in contacts) == ["fingertip", "thumb_fingertip"]
     by = {c.link: c for c in contacts}
@@ -92,7 +123,7 @@ def _hand_with_object(hand, task):
 
 
 def test_pinch_grasp_rederives_the_config(leap_hand) -> None:
-    task = load_task("lift_box")
+    task = load_task(PINCH)
     g = solve_pinch(leap_hand, 0.04)
     assert np.allclose(g.q, task.grasp_vector(leap_hand.joint_names), atol=1e-6)
     # the config's box is centred 2 cm towards the palm of the contacts' midpoint
@@ -100,12 +131,12 @@ def test_pinch_grasp_rederives_the_config(leap_hand) -> None:
                        atol=1e-6)
 
 
-def _lift_box_raw() -> dict:
-    return yaml.safe_load((configs_dir() / "lift_box.yaml").read_text())
+def _pinch_raw() -> dict:
+    return yaml.safe_load(PINCH.read_text())
 
 
 def test_grasp_that_touches_nothing_is_an_error(leap_hand) -> None:
-    raw = _lift_box_raw()
+    raw = _pinch_raw()
     raw["object"]["position_m"][0] += 0.2  # 20 cm away from the hand
     raw.pop("trajectory")
     task = task_from_dict(raw, "far.yaml")
@@ -115,7 +146,7 @@ def test_grasp_that_touches_nothing_is_an_error(leap_hand) -> None:
 
 
 def test_grasp_that_penetrates_is_an_error(leap_hand) -> None:
-    raw = _lift_box_raw()
+    raw = _pinch_raw()
     raw["object"]["size_m"][2] = 0.046  # 3 mm into each fingertip
     task = task_from_dict(raw, "deep.yaml")
     with pytest.raises(TaskError, match="penetrates") as info:
@@ -125,7 +156,7 @@ def test_grasp_that_penetrates_is_an_error(leap_hand) -> None:
 
 
 def test_tolerance_decides_what_touches(leap_hand) -> None:
-    raw = _lift_box_raw()
+    raw = _pinch_raw()
     raw["object"]["size_m"][2] = 0.038  # 1 mm gap at each fingertip
     task = task_from_dict(copy.deepcopy(raw), "gap.yaml")
     rows, _ = surface_distances(leap_hand, task)
@@ -137,7 +168,7 @@ def test_tolerance_decides_what_touches(leap_hand) -> None:
 
 
 def test_grasp_outside_the_joint_limits_is_an_error(leap_hand) -> None:
-    raw = _lift_box_raw()
+    raw = _pinch_raw()
     raw["grasp"]["joint_angles_rad"]["1"] = 3.0
     task = task_from_dict(raw, "limits.yaml")
     with pytest.raises(TaskError, match="joint limits"):
@@ -148,7 +179,7 @@ def test_scene_object_has_mujoco_sizes_and_world_pose() -> None:
     pytest.importorskip("dexbot.sim.scene")
     task = load_task("lift_box")
     obj = to_scene_object(task)
-    assert obj.shape == "box" and obj.size == pytest.approx((0.045, 0.025, 0.02))
+    assert obj.shape == "box" and obj.size == pytest.approx((0.03, 0.05, 0.02))
     R, c = task.object_pose_world(0)
     assert obj.pos == pytest.approx(tuple(c))
     w, x, y, z = obj.quat_wxyz

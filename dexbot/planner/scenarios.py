@@ -307,6 +307,81 @@ def _disc_patches(d: Design) -> dict[str, Patch]:
     }
 
 
+# -- lifting with the drag grasp's input pose (a tripod) -----------------------------------------
+_TRIPOD = [
+    ContactDesign("fingertip", "+z", (-0.02, 0.022, 0.02), 15.0, (1,)),
+    ContactDesign("fingertip_2", "+z", (-0.02, -0.022, 0.02), 15.0, (1,)),
+    ContactDesign("thumb_fingertip", "-z", (-0.02, 0.0, -0.02), 15.0, (1,)),
+]
+"""Index and middle fingertips on the +z face 22 mm either side of the centre of mass, the
+thumb's on the -z face opposite their midpoint (object y held exactly: a tripod, three point
+contacts not on one line, which resist a torque about every axis, as a two-point pinch cannot),
+all above the centre of mass (object −x is world up), so the box hangs below its contacts."""
+
+
+def _lift_light_body(d: Design) -> str:
+    assert d.solution is not None
+    R, pos = _table_base(d)
+    pos = pos + np.array([0.0, 0.0, 0.05])  # 5 cm above the table: held in the air
+    c = d.solution.object_pos
+    lift = d.params["lift_m"]
+    t0, t1 = d.params["start_s"], d.params["end_s"]
+    top = c + np.array([-lift, 0.0, 0.0])  # base -x = world up
+    return "\n".join([
+        _hand_block(R, pos), _grasp_block(d.solution.q), _box_object(d, d.params["mass_kg"]),
+        f"trajectory:   # hand-base frame; {lift * 1e3:g} mm along base -x (world up) from "
+        f"{t0:g} s to {t1:g} s",
+        "  keyframes:",
+        f"    - {{time_s: {t0:g}, position_m: {_vec(c)}}}",
+        f"    - {{time_s: {t1:g}, position_m: {_vec(top)}}}",
+        f"    - {{time_s: {t1 + 0.3:g}, position_m: {_vec(top)}}}",
+        "planner:\n  frame_rate_hz: 30\n  window: 6\n  contact_tolerance_m: 0.0003\n"
+        "  friction_margin: 0.7      # forces planned inside 70 % of μ (the servos realise less)\n"
+        "  min_normal_force_N: 0.3   # every contact at least 0.3 N",
+    ])
+
+
+def _lift_light_design() -> Design:
+    """lift_box: the drag scenarios' nominal pose (§6: "we also apply the same input pose to
+    generate lifting motion") holding a 100 g box of the drag size in the air with `_TRIPOD`,
+    lifting it 2 cm in 2 s. Measured with `dexbot validate` (torque plan): 1.50 mm, 2.58°, the
+    thumb's joint 14 at 53 % of its current limit; positions only drops the box. A faster or
+    longer lift of this grasp makes the planned motion (Eq. 8 keeps the torques near ū by
+    rolling the fingertips: the index DIP flexes 1.15 rad per 2 cm) slip in simulation: 2 cm
+    in 1 s and 3 cm in 2 s drop the box, 2 cm in 1.5 s reaches 4.7°. Other grasps tried: the
+    thumb's y a soft target (the IK put it 13 mm towards the index): 2.94°, joint 14 at 78 %;
+    contacts 1 cm below the centre of mass (the box above them): the index's proximal
+    phalanx reaches the box's top face during a 3 cm lift (8.5 mm, 12.7° in 2 s; the synthesis
+    avoids no collisions of links without contacts); the thumb rotated further (joint 13
+    nominal 1.2 rad): joint 14 at 39 %, but 2 cm in 1.5 s drops the box; with the hand turned
+    so that the thumb is under the box the synthesis cannot follow a 2 cm lift (infeasible at
+    frame 19)."""
+    return Design(
+        name="lift_box",
+        header=("# Lift a 100 g box 2 cm and hold it (Liu 2009, §6 Translate: lifting), palm\n"
+                "# down. The drag scenarios' input pose (\"we also apply the same input pose to\n"
+                "# generate lifting motion\") holds a box of their size in the air: index and\n"
+                "# middle fingertips on one 10 × 6 cm face, 22 mm either side of the centre of\n"
+                "# mass, the thumb's on the opposite face opposite their midpoint, all three\n"
+                "# 12–13 mm above the centre of mass, so the box hangs below its contacts.\n"
+                "# Three point contacts not on one line resist a torque about every axis; a\n"
+                "# two-point pinch cannot (no torsional friction): the former thumb–index pinch\n"
+                "# let the box swing about the line between the tips and drop. Friction carries\n"
+                "# the weight, planned inside 70 % of μ with at least 0.3 N per contact, since\n"
+                "# the servos realise less than the planned grip. The lift is 2 cm in 2 s: the\n"
+                "# fingers keep their torques near the grasp's by rolling their tips far (the\n"
+                "# index DIP flexes 1.15 rad while its PIP extends 0.8 rad), which slips in\n"
+                "# simulation when faster (2 cm in 1 s drops the box; in 1.5 s: 4.7°\n"
+                "# orientation error) or longer (3 cm in 2 s drops it)."),
+        contacts=_TRIPOD,
+        nominal=_PINCH3_NOMINAL,
+        body=_lift_light_body,
+        shape_patches=_box_faces,
+        object_guess=np.array([0.125, 0.025, 0.09]),
+        params={"mass_kg": 0.1, "lift_m": 0.02, "start_s": 0.2, "end_s": 2.2},
+    )
+
+
 def _lift_body(d: Design) -> str:
     assert d.solution is not None
     R, pos = _table_base(d)
@@ -497,6 +572,7 @@ def designs() -> dict[str, Design]:
             object_guess=np.array([0.125, 0.035, 0.09]), body=_hold_body),
         "pinch_disc": _pinch_design(),
         "lift_box_heavy": _lift_design(),
+        "lift_box": _lift_light_design(),
     }
     return out
 
