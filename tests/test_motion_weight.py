@@ -2,7 +2,8 @@
 The default 0 is the paper's objective. hold_external sets 1 because Eq. 8 alone reshapes its
 thumb at the 6 rad/s speed limit, which the 1.58 N·m/rad servos cannot track while realising the
 planned torques; pinch_disc sets 1 because with its small forces ‖u − ū‖² is nearly flat along a
-family of poses and the hand wanders along it (a joint swinging ~1 rad while the disc turns 15°)."""
+family of poses and the hand wanders along it (a joint swinging ~1 rad while the disc turns 15°);
+lift_box sets 3 because Eq. 8 alone rolls its fingertips far, which slips unless it lifts slowly."""
 
 from __future__ import annotations
 
@@ -29,6 +30,7 @@ def test_motion_weight_defaults_to_the_papers_objective() -> None:
     assert load_task("drag_box_light").planner.motion_weight == 0.0
     assert load_task("hold_external").planner.motion_weight == 1.0
     assert load_task("pinch_disc").planner.motion_weight == 1.0
+    assert load_task("lift_box").planner.motion_weight == 3.0
 
 
 def test_a_negative_motion_weight_is_refused() -> None:

@@ -115,13 +115,13 @@ def test_the_mock_bus_and_the_in_process_servo_model_agree(through_mock_bus, in_
 
 
 def test_the_tripod_lift_meets_the_targets_and_positions_only_drops_it(leap_hand, tmp_path):
-    """lift_box (§6 Translate: lifting): three fingertips lift a 100 g box 2 cm in the air,
+    """lift_box (§6 Translate: lifting): three fingertips lift a 100 g box 3 cm in 1 s,
     friction carrying its weight. With the planned torques it follows the plan within the
     targets; played as positions only the fingers do not squeeze it enough and it slides out."""
     r, u0 = plan_and_validate("lift_box", leap_hand, tmp_path)
     assert r.playback.reason == "completed"
     assert r.targets_met, r.lines()
-    assert r.object_pos[-1, 2] - r.object_pos[0, 2] == pytest.approx(0.02, abs=0.003)  # up
+    assert r.object_pos[-1, 2] - r.object_pos[0, 2] == pytest.approx(0.03, abs=0.003)  # up
     assert u0.dropped and not u0.targets_met
     assert u0.max_pos_err_m > 10 * r.max_pos_err_m
 

@@ -50,7 +50,7 @@ def test_lift_box_config_loads() -> None:
     # the palm faces down: base +x is world -z
     assert np.allclose(task.hand.base.rotation @ [1, 0, 0], [0, 0, -1], atol=1e-12)
     _, c_end = task.object_pose_world(task.n_frames - 1)
-    assert c_end[2] - c[2] == pytest.approx(0.02, abs=1e-9)  # lifted 2 cm in the world
+    assert c_end[2] - c[2] == pytest.approx(0.03, abs=1e-9)  # lifted 3 cm in the world
 
 
 @pytest.mark.parametrize(

@@ -337,30 +337,34 @@ def _lift_light_body(d: Design) -> str:
         f"    - {{time_s: {t1 + 0.3:g}, position_m: {_vec(top)}}}",
         "planner:\n  frame_rate_hz: 30\n  window: 6\n  contact_tolerance_m: 0.0003\n"
         "  friction_margin: 0.7      # forces planned inside 70 % of μ (the servos realise less)\n"
-        "  min_normal_force_N: 0.3   # every contact at least 0.3 N",
+        "  min_normal_force_N: 0.3   # every contact at least 0.3 N\n"
+        f"  motion_weight: {d.params['motion_weight']:g}          # Eq. 8 + w·Σ(q − q_prev)²: no "
+        "far rolling of the tips",
     ])
 
 
 def _lift_light_design() -> Design:
     """lift_box: the drag scenarios' nominal pose (§6: "we also apply the same input pose to
     generate lifting motion") holding a 100 g box of the drag size in the air with `_TRIPOD`,
-    lifting it 2 cm in 2 s. Measured with `dexbot validate` (torque plan): 1.50 mm, 2.58°, the
-    thumb's joint 14 at 53 % of its current limit; positions only drops the box. A faster or
-    longer lift of this grasp makes the planned motion (Eq. 8 keeps the torques near ū by
-    rolling the fingertips: the index DIP flexes 1.15 rad per 2 cm) slip in simulation: 2 cm
-    in 1 s and 3 cm in 2 s drop the box, 2 cm in 1.5 s reaches 4.7°. Other grasps tried: the
-    thumb's y a soft target (the IK put it 13 mm towards the index): 2.94°, joint 14 at 78 %;
-    contacts 1 cm below the centre of mass (the box above them): the index's proximal
-    phalanx reaches the box's top face during a 3 cm lift (8.5 mm, 12.7° in 2 s; the synthesis
-    avoids no collisions of links without contacts); the thumb rotated further (joint 13
-    nominal 1.2 rad): joint 14 at 39 %, but 2 cm in 1.5 s drops the box; with the hand turned
-    so that the thumb is under the box the synthesis cannot follow a 2 cm lift (infeasible at
-    frame 19)."""
+    lifting it 3 cm in 1 s. Measured with `dexbot validate` (torque plan): 1.31 mm, 1.46°;
+    positions only drops the box (80.5 mm). With Eq. 8 alone (motion_weight 0) the fingers keep
+    their torques near ū by rolling their tips far (the index DIP flexes 1.15 rad per 2 cm),
+    which slips in simulation: 2 cm in 1 s and 3 cm in 2 s drop the box, 2 cm in 2 s passes
+    (1.50 mm, 2.58°). With motion_weight 1: 2 cm in 1 s 1.04 mm / 1.42°, 3 cm in 1 s 1.93 mm /
+    3.40°, 4 cm in 1 s 3.65 mm / 5.95°; with 3: 3 cm 1.31 mm / 1.46°, 4 cm 2.22 mm / 2.84°; 5 cm
+    in 1 s drops the box even with 10. Other grasps tried (Eq. 8 alone): the thumb's y a soft
+    target (the IK put it 13 mm towards the index): 2.94°, joint 14 at 78 %; contacts 1 cm
+    below the centre of mass (the box above them): the index's proximal phalanx reaches the
+    box's top face during a 3 cm lift (8.5 mm, 12.7° in 2 s; the synthesis avoids no
+    collisions of links without contacts); the thumb rotated further (joint 13 nominal
+    1.2 rad): joint 14 at 39 %, but 2 cm in 1.5 s drops the box; with the hand turned so that
+    the thumb is under the box the synthesis cannot follow a 2 cm lift (infeasible at frame
+    19)."""
     return Design(
         name="lift_box",
-        header=("# Lift a 100 g box 2 cm and hold it (Liu 2009, §6 Translate: lifting), palm\n"
-                "# down. The drag scenarios' input pose (\"we also apply the same input pose to\n"
-                "# generate lifting motion\") holds a box of their size in the air: index and\n"
+        header=("# Lift a 100 g box 3 cm in 1 s and hold it (Liu 2009, §6 Translate: lifting),\n"
+                "# palm down. The drag scenarios' input pose (\"we also apply the same input pose\n"
+                "# to generate lifting motion\") holds a box of their size in the air: index and\n"
                 "# middle fingertips on one 10 × 6 cm face, 22 mm either side of the centre of\n"
                 "# mass, the thumb's on the opposite face opposite their midpoint, all three\n"
                 "# 12–13 mm above the centre of mass, so the box hangs below its contacts.\n"
@@ -368,17 +372,18 @@ def _lift_light_design() -> Design:
                 "# two-point pinch cannot (no torsional friction): the former thumb–index pinch\n"
                 "# let the box swing about the line between the tips and drop. Friction carries\n"
                 "# the weight, planned inside 70 % of μ with at least 0.3 N per contact, since\n"
-                "# the servos realise less than the planned grip. The lift is 2 cm in 2 s: the\n"
-                "# fingers keep their torques near the grasp's by rolling their tips far (the\n"
-                "# index DIP flexes 1.15 rad while its PIP extends 0.8 rad), which slips in\n"
-                "# simulation when faster (2 cm in 1 s drops the box; in 1.5 s: 4.7°\n"
-                "# orientation error) or longer (3 cm in 2 s drops it)."),
+                "# the servos realise less than the planned grip. With Eq. 8 alone the fingers\n"
+                "# keep their torques near the grasp's by rolling their tips far (the index DIP\n"
+                "# flexes 1.15 rad per 2 cm), which slips in simulation unless the lift is slow\n"
+                "# (2 cm in 2 s); planner.motion_weight 3 prices that motion, and 3 cm in 1 s\n"
+                "# holds (5 cm drops the box: see dexbot/planner/scenarios.py)."),
         contacts=_TRIPOD,
         nominal=_PINCH3_NOMINAL,
         body=_lift_light_body,
         shape_patches=_box_faces,
         object_guess=np.array([0.125, 0.025, 0.09]),
-        params={"mass_kg": 0.1, "lift_m": 0.02, "start_s": 0.2, "end_s": 2.2},
+        params={"mass_kg": 0.1, "lift_m": 0.03, "start_s": 0.2, "end_s": 1.2,
+                "motion_weight": 3.0},
     )
 
 
