@@ -7,7 +7,9 @@
 # bottom face at the grasp) next to the thumb tip, the most loaded contact;
 # the synthesis closes its gap (receding slack) by the window's last frame,
 # rolling the thumb about its axis; the four contacts then hold it to 1.2 s
-# (they could hold 263 g with the planned cones).
+# (they could hold 263 g with the planned cones). planner.motion_weight 3
+# keeps the middle finger from rolling along poses of equal ‖u − ū‖² once the
+# thumb's two contacts stick (Eq. 8 alone drops the box in simulation).
 name: lift_box_heavy
 hand:
   name: leap_hand
@@ -58,3 +60,4 @@ planner:
   contact_tolerance_m: 0.0003
   joint_torque_limits: true   # grip from the servos' 0.18 N·m caps (force_qp.py)
   friction_margin: 0.8   # plan the hand contacts with μ·0.8: their forces lie inside the cone
+  motion_weight: 3   # Eq. 8 + 3·Σ(q − q_prev)²: no rolling of a finger along poses of equal ‖u − ū‖²

@@ -147,6 +147,30 @@ def test_heavy_lift_adds_a_contact_that_the_synthesis_establishes(leap_hand):
     r = check_plan(traj, task, leap_hand)
     assert r.cone_excess_N < 1e-9 and r.eq6_m < 1e-6 and r.eq7_static_m < 1e-6
     assert r.eq5_Nm < 1e-3 and r.u_limit_Nm < 1e-6
+    # the thumb's two sticking contacts (dependent rows, elastic Eq. 7) are solved by the SQP:
+    # Ipopt only where the contact structure changes (before the elastic rows: every frame)
+    stuck = [rec for rec in result.records if rec.frame > lift_off]
+    assert stuck and all(rec.solver == "sqp" for rec in stuck), [rec.solver for rec in stuck]
+
+
+def test_a_finger_with_two_contacts_gets_elastic_eq7_rows(leap_hand):
+    """Contacts are grouped by finger (the chain below the palm's branch point); only a finger
+    holding two or more gets the slack."""
+    from dexbot.planner.synthesis import finger_root, shared_finger_contacts
+
+    roots = {link: finger_root(leap_hand, link) for link in
+             ("fingertip", "dip", "fingertip_2", "thumb_fingertip", "thumb_dip", "palm_lower")}
+    assert roots == {"fingertip": "mcp_joint", "dip": "mcp_joint", "fingertip_2": "mcp_joint_2",
+                     "thumb_fingertip": "thumb_temp_base", "thumb_dip": "thumb_temp_base",
+                     "palm_lower": "base"}
+
+    class Slot:
+        def __init__(self, link):
+            self.link, self.hand_index = link, 0
+
+    slots = [Slot(x) for x in ("fingertip", "fingertip_2", "thumb_fingertip", "thumb_dip")]
+    assert shared_finger_contacts([leap_hand], slots) == [2, 3]
+    assert shared_finger_contacts([leap_hand], slots[:3]) == []
 
 
 def test_heavy_lift_holds_the_box_in_simulation_with_the_added_contact(leap_hand, tmp_path):

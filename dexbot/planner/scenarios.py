@@ -406,8 +406,16 @@ def _lift_body(d: Design) -> str:
         _table(_bottom(d), phases),
         "planner:\n  frame_rate_hz: 30\n  window: 6\n  contact_tolerance_m: 0.0003\n"
         "  joint_torque_limits: true   # grip from the servos' 0.18 N·m caps (force_qp.py)"
-        + _margin_line(d),
+        + _margin_line(d) + _motion_line(d),
     ])
+
+
+def _motion_line(d: Design) -> str:
+    w = d.params.get("motion_weight")
+    if w is None:
+        return ""
+    return (f"\n  motion_weight: {w:g}   # Eq. 8 + {w:g}·Σ(q − q_prev)²: no rolling of a finger "
+            "along poses of equal ‖u − ū‖²")
 
 
 def _margin_line(d: Design) -> str:
@@ -443,8 +451,14 @@ def _lift_design() -> Design:
     about the index–thumb line (40 mm, 102°); with friction_margin 0.8 or 0.9 there, §4.3 adds
     a second contact (the index's middle phalanx) the synthesis cannot close. This grasp: μ
     planned in full (margin 1) drops the box; 0.22 kg drops it with a margin of 0.7 or 0.8 (the
-    index knuckle at its cap)."""
-    d_params = {"mass_kg": 0.21, "lift_m": 0.0, "clearance_m": 2e-3, "friction_margin": 0.8}
+    index knuckle at its cap). Those failures were measured with the thumb's two sticking
+    contacts solved mostly by Ipopt (the SQP failed on their dependent rows). With the elastic
+    Eq. 7 rows (`dexbot.planner.synthesis`) the SQP solves them, and on Eq. 8 alone it rolls
+    the middle finger at its speed limit from frame 9 (joint 6 zig-zagging 0.65 → 1.00 → 0.90
+    rad), which drops the box (28 mm); motion_weight 1 still drops it (29 mm), 3 holds it:
+    1.03 mm / 0.99° at 0.21 kg, and 0.19–0.26 kg all hold (0.92–1.02 mm)."""
+    d_params = {"mass_kg": 0.21, "lift_m": 0.0, "clearance_m": 2e-3, "friction_margin": 0.8,
+                "motion_weight": 3.0}
     return Design(
         name="lift_box_heavy",
         header=("# Lift-off of a box too heavy for its grasp's fingertips (Liu 2009, §6\n"
@@ -456,7 +470,9 @@ def _lift_design() -> Design:
                 "# bottom face at the grasp) next to the thumb tip, the most loaded contact;\n"
                 "# the synthesis closes its gap (receding slack) by the window's last frame,\n"
                 "# rolling the thumb about its axis; the four contacts then hold it to 1.2 s\n"
-                "# (they could hold 263 g with the planned cones)."),
+                "# (they could hold 263 g with the planned cones). planner.motion_weight 3\n"
+                "# keeps the middle finger from rolling along poses of equal ‖u − ū‖² once the\n"
+                "# thumb's two contacts stick (Eq. 8 alone drops the box in simulation)."),
         contacts=[
             ContactDesign("fingertip", "+z", (0.0, 0.022, 0.02), 5.0),
             ContactDesign("fingertip_2", "+z", (0.0, -0.022, 0.02), 5.0),

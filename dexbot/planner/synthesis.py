@@ -73,6 +73,16 @@ Objective (Eq. 8), dimensionless:
   makes the solution unique where the constraints leave a contact point free (a capsule lying
   flat on a face) and keeps the SQP steps well posed; it changes the torques by ≪ 1e-3 τ̄.
 
+Elastic Eq. 7: two contacts sticking on one finger fix its links to the object at two points,
+three rows each on the finger's four joints (Eq. 6 with the surface and tangency rows and the
+contact points taken out, then Eq. 7), so the linearised rows are dependent (measured on
+lift_box_heavy's thumb: 52 equality rows of rank 50) and the SQP's active-set QP (qrqp) cannot
+factor its KKT system. For the contacts of such a finger only, the two Eq. 7 rows get a slack
+s each, v + s = 0 (or ≤ 0 when sliding), priced ELASTIC_WEIGHT·‖s‖² in the objective: the
+KKT system is then regular, and since the exact rows are consistent s stays at the size of
+their multipliers over the weight (≪ 1e-9 mm). The residuals the solver reports, and the
+success test, judge Eq. 7 itself (v, without s). Other contact structures are unchanged.
+
 The NLP is built once per contact structure (which links, which patches: `ContactSlot`) as a
 casadi `nlpsol` (SX, common subexpressions eliminated) with every frame number a parameter and
 the state of each contact selected through the constraint bounds, so one solver serves every
@@ -108,6 +118,15 @@ LENGTH_SCALE_M = 1e-3
 """Geometric constraint rows are in millimetres."""
 REG_LENGTH_M = 1e-2
 """Length that normalises the proximal term on contact points [m]."""
+SQP_QP_MAX_ITER = 50
+"""Active-set iterations allowed to the QP of one SQP step (qrqp's default: 1000). A QP on a
+nearly singular KKT system can take hundreds, ~40 ms per SQP step (measured on
+lift_box_heavy's first frames with the added contact, 1 s for one failing solve); the cap
+ends such a solve early and the loop fails over to Ipopt. It changes no other scenario's
+plan (measured: the bundled plans are identical with and without it)."""
+ELASTIC_WEIGHT = 1e6
+"""Penalty on the elastic slack of the Eq. 7 rows of a finger holding two or more contacts
+(dimensionless, per mm²; see "Elastic Eq. 7" in the module docstring)."""
 
 
 class SlipMode(str, enum.Enum):
@@ -261,6 +280,7 @@ class _Layout:
     p: list[slice]
     par: dict[str, slice]
     g: dict[str, list[slice]]
+    s: dict[int, slice] = field(default_factory=dict)  # contact -> its Eq. 7 slack (elastic)
     n_x: int = 0
     n_p: int = 0
     n_g: int = 0
@@ -297,6 +317,24 @@ class _RowBuilder:
         self.hi.append(np.broadcast_to(np.asarray(hi, float), (k,)).copy())
         self.size += k
         return sl
+
+
+def finger_root(hand: Any, link: str) -> str:
+    """The first link of the finger that carries `link`: walking towards the root, the last
+    link before one that branches (LEAP: mcp_joint, mcp_joint_2, ..., thumb_temp_base)."""
+    parent = hand.link_parent
+    children: dict[str, int] = {}
+    for par in parent.values():
+        children[par] = children.get(par, 0) + 1
+    while link in parent and children.get(parent[link], 0) == 1:
+        link = parent[link]
+    return link
+
+
+def shared_finger_contacts(hands: Sequence[Any], slots: Sequence[ContactSlot]) -> list[int]:
+    """Indices of the contacts on a finger that holds two or more of them (elastic Eq. 7)."""
+    roots = [(s.hand_index, finger_root(hands[s.hand_index], s.link)) for s in slots]
+    return [i for i, r in enumerate(roots) if roots.count(r) > 1]
 
 
 def contact_frame_cs(push: Any, ref: Any) -> tuple[Any, Any, Any]:
@@ -379,7 +417,9 @@ class HandSynthesizer:
         u = cs.SX.sym("u", n)
         hs = [cs.SX.sym(f"h{i}", 3) for i in range(m)]
         ps = [cs.SX.sym(f"p{i}", 3) for i in range(m)]
-        x = cs.vertcat(q, u, *hs, *ps)
+        elastic = shared_finger_contacts(hands, slots)
+        ss = {i: cs.SX.sym(f"s{i}", 2) for i in elastic}
+        x = cs.vertcat(q, u, *hs, *ps, *ss.values())
 
         P = _ParBuilder()
         q1 = P.add("q1", n)
@@ -459,7 +499,8 @@ class HandSynthesizer:
             disp = (kin.point_position(s.link)(H[k], qk, cp["hprev"]) - cp["xhprev"]) - (
                 cs.mtimes(R, cp["pprev"] + cp["poff"]) + o - cp["xpprev"]
             )
-            rows["slip"] = G.add("eq7", cs.vertcat(cs.dot(t1p, disp), cs.dot(t3p, disp)) / L)
+            slip = cs.vertcat(cs.dot(t1p, disp), cs.dot(t3p, disp)) / L
+            rows["slip"] = G.add("eq7", slip + ss[i] if i in ss else slip)
             contact_rows.append(rows)
 
         # Two point contacts transmit no torque about the line between them: keep the moment
@@ -495,7 +536,7 @@ class HandSynthesizer:
             reg += (cs.sumsqr(hs[i] - c_par[i]["hprev"]) + cs.sumsqr(ps[i] - c_par[i]["pprev"])) / (
                 REG_LENGTH_M**2
             )
-        obj = obj + eps * reg
+        obj = obj + eps * reg + ELASTIC_WEIGHT * sum(cs.sumsqr(v) for v in ss.values())
 
         g = cs.vertcat(*G.exprs)
         self.layout = _Layout(
@@ -503,7 +544,10 @@ class HandSynthesizer:
             q=slice(0, n), u=slice(n, 2 * n),
             h=[slice(2 * n + 3 * i, 2 * n + 3 * i + 3) for i in range(m)],
             p=[slice(2 * n + 3 * m + 3 * i, 2 * n + 3 * m + 3 * i + 3) for i in range(m)],
-            par=P.slices, g={}, n_x=int(x.numel()), n_p=P.size, n_g=G.size,
+            par=P.slices, g={},
+            s={i: slice(2 * n + 6 * m + 2 * k, 2 * n + 6 * m + 2 * k + 2)
+               for k, i in enumerate(ss)},
+            n_x=int(x.numel()), n_p=P.size, n_g=G.size,
         )
         self._contact_rows = contact_rows
         self._eq5_rows = eq5_rows
@@ -541,7 +585,8 @@ class HandSynthesizer:
             opts = {
                 **common,
                 "qpsol": "qrqp",
-                "qpsol_options": {"print_iter": False, "print_header": False,
+                "qpsol_options": {"max_iter": SQP_QP_MAX_ITER,
+                                  "print_iter": False, "print_header": False,
                                   "print_info": False, "error_on_fail": False},
                 "print_header": False, "print_iteration": False, "print_status": False,
                 "max_iter": o.max_iter, "tol_pr": o.tol, "tol_du": o.tol,
@@ -683,6 +728,8 @@ class HandSynthesizer:
         stats = {} if self.options.jit and self.options.solver == "sqp" else self._solver.stats()
         x = np.asarray(sol["x"]).ravel()
         g = np.asarray(sol["g"]).ravel()
+        for i, sl in self.layout.s.items():  # judge Eq. 7 itself, not its elastic relaxation
+            g[self._contact_rows[i]["slip"]] -= x[sl]
         viol = np.maximum(lbg - g, 0.0) + np.maximum(g - ubg, 0.0)
         xv = np.maximum(lbx - x, 0.0) + np.maximum(x - ubx, 0.0)
         max_res = float(max(viol.max(initial=0.0), xv.max(initial=0.0)))
