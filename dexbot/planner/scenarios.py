@@ -223,7 +223,10 @@ def _pivot_body(d: Design) -> str:
         "  keyframes:", *lines,
         _table("[" + _vec(edge - np.array([0.0, d.box_half[1], 0.0])) + ", "
                + _vec(edge + np.array([0.0, d.box_half[1], 0.0])) + "]", phases),
-        "planner:\n  frame_rate_hz: 30\n  window: 6\n  grip_force_limit_N: 2.0",
+        "planner:\n  frame_rate_hz: 30\n  window: 6\n  grip_force_limit_N: 2.0\n"
+        "  friction_margin: 0.7      # plan inside 70 % of μ: "
+        "the servos realise ~87 % of the grip\n"
+        "  min_normal_force_N: 0.2   # no contact below what the servos resolve",
     ])
 
 
@@ -406,24 +409,21 @@ def _lift_body(d: Design) -> str:
         _table(_bottom(d), phases),
         "planner:\n  frame_rate_hz: 30\n  window: 6\n  contact_tolerance_m: 0.0003\n"
         "  joint_torque_limits: true   # grip from the servos' 0.18 N·m caps (force_qp.py)"
-        + _margin_line(d) + _motion_line(d),
+        + _planner_lines(d),
     ])
 
 
-def _motion_line(d: Design) -> str:
-    w = d.params.get("motion_weight")
-    if w is None:
-        return ""
-    return (f"\n  motion_weight: {w:g}   # Eq. 8 + {w:g}·Σ(q − q_prev)²: no rolling of a finger "
-            "along poses of equal ‖u − ū‖²")
+_PLANNER_NOTES = {
+    "friction_margin": "plan the hand contacts with μ·{v:g}: their forces lie inside the cone",
+    "motion_weight": "Eq. 8 + {v:g}·Σ(q − q_prev)²: no rolling of a finger along poses of "
+                     "equal ‖u − ū‖²",
+}
 
 
-def _margin_line(d: Design) -> str:
-    s = d.params.get("friction_margin")
-    if s is None:
-        return ""
-    return (f"\n  friction_margin: {s:g}   # plan the hand contacts with μ·{s:g}: "
-            "their forces lie inside the cone")
+def _planner_lines(d: Design) -> str:
+    """The design's optional planner keys (`_PLANNER_NOTES`), one commented YAML line each."""
+    return "".join(f"\n  {key}: {d.params[key]:g}   # {note.format(v=d.params[key])}"
+                   for key, note in _PLANNER_NOTES.items() if key in d.params)
 
 
 def _lift_design() -> Design:
