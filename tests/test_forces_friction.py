@@ -122,3 +122,30 @@ def test_qp_objective_is_eq3_plus_the_null_space_term() -> None:
     assert np.all(mats["lbx"] == 0.0)
     ub = mats["ubx"].reshape(n, m, 4)
     assert np.all(ub[0, 1] == 0.0) and np.all(np.isinf(ub[1:, :]))
+
+
+def test_window_qps_of_one_layout_share_the_assembly_but_not_their_buffers() -> None:
+    """The assembly (casadi functions, index tables) is compiled once per layout and shared;
+    each WindowQP has its own conic solver and buffers, so solves do not interfere."""
+    from dexbot.planner import force_qp
+
+    layout = Layout(3, 0, 3, False, False)
+    force_qp._ASSEMBLIES.pop(layout, None)
+    a, b = WindowQP(layout, "qrqp"), WindowQP(layout, "daqp")
+    assert layout in force_qp._ASSEMBLIES
+    assert a.assemble is b.assemble and a.post is b.post and a.shift_x is b.shift_x
+    assert a.solver is not b.solver and a._P is not b._P
+    n, m = layout.n, layout.m
+    up = static_basis(np.array([0.0, 0.0, 1.0]), 0.5)
+    blocks = {  # three contacts under a plate, pushing up: carry a weight of 1 N
+        "F": np.tile(up, (m, n, 1, 1)), "free": np.ones((m, n, 4)), "static": np.ones((m, n)),
+        "R": np.tile(np.eye(3), (n, 1, 1)), "b": np.tile([0.0, 0.0, 1.0, 0, 0, 0], (n, 1)),
+        "p": np.array([[0.01, 0.0, -0.01], [-0.01, 0.0, -0.01], [0.0, 0.01, -0.01]]),
+        "f_prev": np.zeros((m, 3)), "fmax": [30.0], "frames": np.tile(np.eye(3), (m, 1, 1)),
+        "mu": [0.5] * m}
+    ra = a.solve(blocks)
+    rb = b.solve({**blocks, "b": np.tile([0.0, 0.0, 2.0, 0, 0, 0], (n, 1))})  # 2 N on b
+    assert ra.success and rb.success
+    assert np.allclose(ra.f_world.sum(axis=0)[:, 2], 1.0, atol=1e-8)
+    assert np.allclose(rb.f_world.sum(axis=0)[:, 2], 2.0, atol=1e-8)
+    assert np.allclose(a.solve(blocks).f_world, ra.f_world, atol=1e-9)

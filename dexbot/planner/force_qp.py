@@ -164,13 +164,36 @@ class QPResult:
     friction_ratio: Vec  # (nc, n) static-pyramid use; 1 sliding; 0 inactive
 
 
+_SHARED = ("_offsets", "h_sp", "a_sp", "assemble", "post", "shift_x", "shift_a")
+"""What `WindowQP._compile_assembly` makes: casadi functions and index tables, never written
+after they are made, so WindowQPs of one layout (the primary and fallback solvers, later
+planners in the same process) share them; each keeps its own conic solver and buffers."""
+_ASSEMBLIES: dict[Layout, dict[str, Any]] = {}
+MAX_CACHED_ASSEMBLIES = 64
+"""Layouts whose assembly is kept in memory (a few MB each at most)."""
+
+
 class WindowQP:
     """The QP of Eq. 4 for `layout`, compiled once and solved many times."""
 
     def __init__(self, layout: Layout, solver: str | None = "qrqp"):
-        """Compile the assembly, and the conic `solver` unless None (assembly only)."""
+        """Compile the assembly (or take it from `_ASSEMBLIES`), and the conic `solver` unless
+        None (assembly only)."""
         self.layout = layout
-        L = layout
+        shared = _ASSEMBLIES.get(layout)
+        if shared is None:
+            self._compile_assembly()
+            if len(_ASSEMBLIES) >= MAX_CACHED_ASSEMBLIES:
+                _ASSEMBLIES.pop(next(iter(_ASSEMBLIES)))  # the oldest
+            _ASSEMBLIES[layout] = {k: getattr(self, k) for k in _SHARED}
+        else:
+            self.__dict__.update(shared)
+        self._make_conic(solver)
+
+    def _compile_assembly(self) -> None:
+        """Build the casadi functions that assemble the QP from the parameter blocks and
+        post-process its solution (a few hundred ms of symbolic work for a 6-frame window)."""
+        L = self.layout
         n, nc, m, nb = L.n, L.nc, L.m, L.nb
         rows_f = L.rows_per_frame
         P = cs.SX.sym("P", L.size)
@@ -329,6 +352,9 @@ class WindowQP:
         self.shift_a = [np.concatenate([np.arange(min(t + s, n - 1) * rows_f,
                                                   min(t + s, n - 1) * rows_f + rows_f)
                                         for t in range(n)]) for s in range(n)]
+    def _make_conic(self, solver: str | None) -> None:
+        L = self.layout
+        m, n = L.m, L.n
         self.solver: cs.Function | None = None
         if solver is None:
             return
