@@ -58,5 +58,10 @@ class ServoFaultError(BusError):
     """A servo reported a hardware error or a read-back check tripped."""
 
 
+class ServoRefusedError(BusError):
+    """A servo answered, but refused an instruction (an error status: access, data range,
+    instruction) or did not take what was written."""
+
+
 class SafetyError(DexbotError, RuntimeError):
     """A command or a read-back violated a safety limit."""

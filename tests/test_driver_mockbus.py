@@ -306,6 +306,57 @@ def test_the_stiffness_calibration_recovers_the_servo_model(leap_hand, mock):
     assert k == pytest.approx(nominal_stiffness(leap_hand)[j], rel=0.05)
 
 
+def test_a_lost_status_while_mapping_indirect_addresses_keeps_the_indirect_layout(
+    leap_hand, mock, monkeypatch
+):
+    """connect() writes each servo's indirect addresses after reading them; a lost status
+    there (a loaded machine) is retried, not taken for a servo refusing indirect addressing
+    (which would silently switch the hand to the slower direct layout). Persistent silence is
+    an error, not a fallback; a real refusal (read-back mismatch) still falls back."""
+    reads = []
+    original = SdkBus._read_bytes
+
+    def read_then_lose_the_next_status(self, sid, address, length, what):
+        data = original(self, sid, address, length, what)
+        if sid == 5 and "indirect addresses" in what and not reads:
+            reads.append(what)  # the first block's addresses, read before they are written:
+            mock.faults.drop_replies(servo_id=5, count=1)  # lose the status of that write
+        return data
+
+    monkeypatch.setattr(SdkBus, "_read_bytes", read_then_lose_the_next_status)
+    bus = SdkBus(leap_hand, SdkBusConfig(port=mock.port))
+    info = bus.connect()
+    try:
+        assert reads and not mock.faults.armed  # the status was really lost (write retried)
+        assert info.layout == "indirect", info.notes
+        assert mock.register(5, "Indirect Address 7") == 70
+    finally:
+        bus.close()
+    monkeypatch.setattr(SdkBus, "_read_bytes", original)
+
+    def silent(self, sid, address, length, what):
+        if sid == 5 and "indirect" in what:
+            raise BusTimeoutError(f"{what}: no reply")
+        return original(self, sid, address, length, what)
+
+    monkeypatch.setattr(SdkBus, "_read_bytes", silent)
+    with pytest.raises(BusTimeoutError, match="ID 5: indirect"):
+        SdkBus(leap_hand, SdkBusConfig(port=mock.port)).connect()
+
+    def refused(self, sid, address, length, what):
+        data = original(self, sid, address, length, what)
+        return bytes(length) if sid == 5 and "indirect addresses" in what else data
+
+    monkeypatch.setattr(SdkBus, "_read_bytes", refused)
+    bus = SdkBus(leap_hand, SdkBusConfig(port=mock.port))
+    info = bus.connect()
+    try:
+        assert info.layout == "direct"
+        assert any("indirect addressing refused" in n and "read back" in n for n in info.notes)
+    finally:
+        bus.close()
+
+
 def test_a_lost_status_packet_of_a_register_write_is_retried(leap_hand, mock):
     """A register write whose status is lost once is retried; three losses are a timeout."""
     bus = SdkBus(leap_hand, SdkBusConfig(port=mock.port))

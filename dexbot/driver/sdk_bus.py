@@ -62,7 +62,7 @@ from dexbot.driver.bus import (
 )
 from dexbot.driver.codec import VOLTAGE_UNIT_V, RawCodec
 from dexbot.driver.safety import CommandGuard
-from dexbot.errors import BusError, BusTimeoutError, ConfigError, PortError
+from dexbot.errors import BusError, BusTimeoutError, ConfigError, PortError, ServoRefusedError
 from dexbot.robot import Hand
 from dexbot.servo import control_table, servo_spec
 from dexbot.servo.control_table import ControlTable
@@ -162,7 +162,7 @@ def wire_time_s(
 def _result_error(what: str, result: int, error: int, ph: PacketHandler) -> BusError | None:
     if result == COMM_SUCCESS:
         if error & ~ERR_ALERT:
-            return BusError(f"{what}: the servo refused: {ph.getRxPacketError(error)}")
+            return ServoRefusedError(f"{what}: the servo refused: {ph.getRxPacketError(error)}")
         return None
     text = ph.getTxRxResult(result)
     if result == COMM_RX_TIMEOUT:
@@ -351,11 +351,18 @@ class SdkBus(Bus):
     def _write_reg(self, sid: int, name: str, value: int) -> None:
         reg = self.table[name]
         data = int(value) & ((1 << (8 * reg.size)) - 1)
-        fn = {1: self.ph.write1ByteTxRx, 2: self.ph.write2ByteTxRx, 4: self.ph.write4ByteTxRx}
         what = f"servo ID {sid}: write {name}({reg.address}) = {value}"
+        self._write_bytes(sid, reg.address, data.to_bytes(reg.size, "little"), what)
+
+    def _write_bytes(self, sid: int, address: int, data: bytes, what: str) -> None:
+        """WRITE `data` at `address` of servo `sid` (the packet of the SDK's write{1,2,4}Byte
+        helpers for 1, 2, 4 bytes), retried when its status packet is lost: writing the same
+        bytes again is idempotent (`config.write_attempts` in all)."""
         attempts = max(1, self.config.write_attempts)
         for attempt in range(attempts):
-            result, error = self._call(what, fn[reg.size], self.port, sid, reg.address, data)
+            result, error = self._call(
+                what, self.ph.writeTxRx, self.port, sid, address, len(data), list(data)
+            )
             exc = _result_error(what, result, error, self.ph)
             if exc is None:
                 return
@@ -616,15 +623,10 @@ class SdkBus(Bus):
                     what = f"servo ID {sid}: indirect addresses at {base}"
                     found = self._read_bytes(sid, base, len(data), what)
                     if found != data:
-                        result, error = self._call(
-                            what, self.ph.writeTxRx, self.port, sid, base, len(data), list(data)
-                        )
-                        exc = _result_error(what, result, error, self.ph)
-                        if exc is not None:
-                            raise exc
+                        self._write_bytes(sid, base, data, what)
                         found = self._read_bytes(sid, base, len(data), what)
                         if found != data:
-                            raise BusError(
+                            raise ServoRefusedError(
                                 f"{what}: read back {found.hex()} after writing {data.hex()}"
                             )
                 # The data path: the indirect position mirrors Present Position.
@@ -633,13 +635,11 @@ class SdkBus(Bus):
                 raw = self._read_bytes(sid, self.read_address, self.read_length, what)
                 block = np.frombuffer(raw, dtype=_INDIRECT_READ_DTYPE)[0]
                 if abs(int(block["pos"]) - direct) > 8:
-                    raise BusError(
+                    raise ServoRefusedError(
                         f"{what}: position {int(block['pos'])} does not mirror Present Position "
                         f"{direct}"
                     )
-            except PortError:
-                raise
-            except BusError as exc:
+            except ServoRefusedError as exc:  # not a lost or garbled reply: those propagate
                 self._notes.append(f"indirect addressing refused ({exc}); using the direct layout")
                 self.layout = "direct"
                 self._setup_layout()
