@@ -126,6 +126,22 @@ def test_the_tripod_lift_meets_the_targets_and_positions_only_drops_it(leap_hand
     assert u0.max_pos_err_m > 10 * r.max_pos_err_m
 
 
+@pytest.mark.parametrize(
+    "name", ["drag_box_light", "pivot_box", "press_sponge", "hold_external", "pinch_disc"]
+)
+def test_every_other_scenario_meets_the_targets_and_positions_only_does_worse(
+    name, leap_hand, tmp_path
+):
+    """Issue 7's targets for the remaining bundled scenarios (drag_box_heavy, lift_box and
+    lift_box_heavy have their own tests): within 5 mm and 5°, never dropped, with the planned
+    torques; played as positions only, measurably worse (README's table)."""
+    r, u0 = plan_and_validate(name, leap_hand, tmp_path)
+    assert r.playback.reason == "completed" and r.targets_met, r.lines()
+    assert u0.max_pos_err_m > 2 * r.max_pos_err_m or u0.max_rot_err_rad > 2 * r.max_rot_err_rad
+    if name in ("hold_external", "pinch_disc", "pivot_box"):
+        assert not u0.targets_met, u0.lines()  # without the torques it misses them
+
+
 def test_a_hand_that_lets_go_drops_the_object(leap_hand, tmp_path):
     """hold_external's box held in the air by a hand that opens with no torque: dropped."""
     task = load_task("hold_external")
