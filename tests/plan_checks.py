@@ -214,3 +214,14 @@ def plan_and_validate(name: str, hand, tmp_path):
         traj, hand, task, ValidationOptions(bus="inprocess", torque=False), str(path)
     )
     return torque, positions
+
+
+def plan_all(planner, contacts, q, frames):
+    """Force plans of `frames` in order, each frame's contacts (with §4.3's additions) carried
+    to the next, at the fixed hand pose `q`."""
+    plans = []
+    for k in frames:
+        plan = planner.plan(k, contacts, q=q)
+        contacts = list(plan.contacts)
+        plans.append(plan)
+    return plans

@@ -204,21 +204,16 @@ def _wait_for_play(log_path, proc, timeout_s=60.0):
     raise AssertionError(f"playback did not start: {proc.communicate(timeout=10)}")
 
 
+def _play_sim(path, log):
+    """`dexbot play PATH --sim` at 200 Hz in a subprocess, logging to `log`."""
+    return _dexbot("play", str(path), "--sim", "--rate", "200", "--no-progress",
+                   "--ramp-speed", "2", "--log", str(log))
+
+
 def test_play_sim_end_to_end(leap_hand, tmp_path):
     path = save_plan(leap_hand, tmp_path / "plan.npz")
     log = tmp_path / "sim.playlog"
-    proc = _dexbot(
-        "play",
-        str(path),
-        "--sim",
-        "--rate",
-        "200",
-        "--no-progress",
-        "--ramp-speed",
-        "2",
-        "--log",
-        str(log),
-    )
+    proc = _play_sim(path, log)
     out, err = proc.communicate(timeout=120)
     assert proc.returncode == 0, err
     lines = out.strip().splitlines()
@@ -234,18 +229,7 @@ def test_ctrl_c_on_the_command_line(leap_hand, tmp_path):
 
     path = save_plan(leap_hand, tmp_path / "long.npz", F=101, duration=10.0)
     log = tmp_path / "int.playlog"
-    proc = _dexbot(
-        "play",
-        str(path),
-        "--sim",
-        "--rate",
-        "200",
-        "--no-progress",
-        "--ramp-speed",
-        "2",
-        "--log",
-        str(log),
-    )
+    proc = _play_sim(path, log)
     _wait_for_play(log, proc)
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=60)

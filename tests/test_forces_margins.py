@@ -11,6 +11,7 @@ import dataclasses
 import numpy as np
 import pytest
 import yaml
+from plan_checks import plan_all
 
 from dexbot.errors import PlanningError, TaskError
 from dexbot.paths import configs_dir
@@ -29,14 +30,6 @@ def with_margins(task, margin: float = 1.0, fmin: float = 0.0):
     return dataclasses.replace(task, planner=dataclasses.replace(
         task.planner, friction_margin=margin, min_normal_force_N=fmin))
 
-
-def plan_all(planner: ForcePlanner, contacts, q, frames):
-    plans = []
-    for k in frames:
-        plan = planner.plan(k, contacts, q=q)
-        contacts = list(plan.contacts)
-        plans.append(plan)
-    return plans
 
 
 def full_mu_ratios(task, plans) -> np.ndarray:

@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+from plan_checks import plan_all
 
 from dexbot.errors import InfeasibleWrenchError, PlanningError
 from dexbot.planner.contacts import detect_contacts, make_contact
@@ -42,14 +43,6 @@ def table_lift(mass: float, grip: float, rise_m: float = 0.05, rise_s: float = 1
         "phases": [{"start_s": 0.0, "end_s": 0.3, "state": "resting"}]}]
     return raw
 
-
-def plan_all(planner, contacts, q, frames):
-    plans = []
-    for k in frames:
-        plan = planner.plan(k, contacts, q=q)
-        contacts = list(plan.contacts)
-        plans.append(plan)
-    return plans
 
 
 @pytest.mark.parametrize(("name", "n_contacts"), [(PINCH, 2), ("lift_box", 3)],

@@ -7,22 +7,12 @@ import time
 
 import pytest
 import serial
-from dynamixel_sdk import COMM_RX_CORRUPT, COMM_RX_TIMEOUT, COMM_SUCCESS, GroupSyncRead
+from dynamixel_sdk import COMM_RX_CORRUPT, COMM_RX_TIMEOUT, COMM_SUCCESS
+from mockbus_tables import A, present_current_group
 
 from dexbot.errors import ConfigError
 from dexbot.mockbus import protocol as p
 from dexbot.mockbus.servo import HW_OVERHEATING
-from dexbot.servo.control_table import control_table
-
-A = {name: reg.address for name, reg in control_table(1240).registers.items()}
-IDS = list(range(16))
-
-
-def _group(port, ph):
-    group = GroupSyncRead(port, ph, A["Present Current"], 10)
-    for sid in IDS:
-        group.addParam(sid)
-    return group
 
 
 def test_dropped_reply_is_a_timeout_but_the_write_happened(bus, sdk):
@@ -69,7 +59,7 @@ def test_silent_servo_times_out_and_stalls_a_sync_read(bus, sdk):
     assert ph.ping(port, 7)[1] == COMM_RX_TIMEOUT
     assert ph.write1ByteTxRx(port, 7, A["LED"], 1)[0] == COMM_RX_TIMEOUT
     assert bus.register(7, "LED") == 0  # a disconnected servo does not execute either
-    group = _group(port, ph)
+    group = present_current_group(port, ph)
     t0 = time.perf_counter()
     assert group.txRxPacket() == COMM_RX_TIMEOUT
     stall = time.perf_counter() - t0
@@ -87,7 +77,7 @@ def test_a_bad_block_crc_in_a_fast_sync_read_fails_the_final_crc(bus, sdk):
     """The SDK checks only the packet's last CRC, but that one covers every byte before it,
     the other servos' block CRCs included: line noise anywhere in the reply is caught."""
     port, ph = sdk
-    group = _group(port, ph)
+    group = present_current_group(port, ph)
     for sid in (5, 15):
         bus.faults.corrupt_crc(servo_id=sid)
         assert group.fastSyncRead() == COMM_RX_CORRUPT
@@ -103,7 +93,7 @@ def test_hardware_error_sets_the_alert_bit_and_shuts_the_torque(bus, sdk):
     assert ph.read1ByteTxRx(port, 9, A["Torque Enable"])[0] == 0
     assert ph.ping(port, 9)[2] == p.ERR_ALERT  # every status packet carries it
     # A group read succeeds regardless: the SDK does not look at status error bytes.
-    assert _group(port, ph).txRxPacket() == COMM_SUCCESS
+    assert present_current_group(port, ph).txRxPacket() == COMM_SUCCESS
     with pytest.raises(ConfigError, match="No emulated servo has ID 99"):
         bus.faults.hardware_error(99, HW_OVERHEATING)
 

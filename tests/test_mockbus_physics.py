@@ -10,17 +10,14 @@ import mujoco
 import numpy as np
 import pytest
 from dynamixel_sdk import COMM_SUCCESS
+from mockbus_tables import IDS, A
 
 from dexbot.mockbus import protocol as p
 from dexbot.mockbus.servo import HW_INPUT_VOLTAGE, HW_OVERLOAD
 from dexbot.mockbus.servo_model import CONTROL_PERIOD_S, OVERLOAD_TIME_S, PWM_FULL_SCALE
 from dexbot.mockbus.testing import sdk_port
-from dexbot.servo.control_table import control_table
 from dexbot.servo.units import to_signed
 from dexbot.sim.scene import build_scene
-
-A = {name: reg.address for name, reg in control_table(1240).registers.items()}
-IDS = list(range(16))
 
 
 def _write(ph, port, sid, name, value, size):

@@ -14,16 +14,12 @@ from dynamixel_sdk import (
     GroupSyncRead,
     GroupSyncWrite,
 )
+from mockbus_tables import IDS, XC330, A
 
 from dexbot.mockbus import protocol as p
 from dexbot.mockbus.registers import register_map
 from dexbot.mockbus.testing import sdk_port
-from dexbot.servo.control_table import control_table
 from dexbot.servo.units import to_signed, to_unsigned
-
-XC330 = 1240
-A = {name: reg.address for name, reg in control_table(XC330).registers.items()}
-IDS = list(range(16))
 
 
 def _ok(result_error, expected_error=0):

@@ -6,21 +6,11 @@ from __future__ import annotations
 import time
 
 import pytest
-from dynamixel_sdk import COMM_SUCCESS, GroupSyncRead, GroupSyncWrite
+from dynamixel_sdk import COMM_SUCCESS, GroupSyncWrite
+from mockbus_tables import IDS, A, present_current_group
 
 from dexbot.mockbus.pty_server import wire_time_s
 from dexbot.mockbus.testing import sdk_port
-from dexbot.servo.control_table import control_table
-
-A = {name: reg.address for name, reg in control_table(1240).registers.items()}
-IDS = list(range(16))
-
-
-def _group(port, ph):
-    group = GroupSyncRead(port, ph, A["Present Current"], 10)
-    for sid in IDS:
-        group.addParam(sid)
-    return group
 
 
 def _mean_time(read, n: int) -> float:
@@ -39,7 +29,7 @@ def test_return_delay_time_and_byte_times_of_a_sync_read(mock_bus_factory, leap_
         for sid in IDS:
             assert ph.write1ByteTxRx(port, sid, A["Return Delay Time"], 250) == (COMM_SUCCESS, 0)
         floor = 16 * 500e-6 + wire_time_s(30 + 16 * 21, 1_000_000)
-        elapsed = _mean_time(_group(port, ph).txRxPacket, 5)
+        elapsed = _mean_time(present_current_group(port, ph).txRxPacket, 5)
     if wire_timing:
         assert floor <= elapsed < 0.037  # under the SDK's own timeout for this read
     else:
@@ -49,7 +39,7 @@ def test_return_delay_time_and_byte_times_of_a_sync_read(mock_bus_factory, leap_
 def test_fast_sync_read_at_4_mbps_takes_its_line_time(mock_bus_factory, leap_hand):
     bus = mock_bus_factory(leap_hand, wire_timing=True)
     with sdk_port(bus) as (port, ph):
-        elapsed = _mean_time(_group(port, ph).fastSyncRead, 20)
+        elapsed = _mean_time(present_current_group(port, ph).fastSyncRead, 20)
     assert elapsed >= wire_time_s(30 + 232, 4_000_000)  # request + one 232-byte reply
 
 
@@ -62,7 +52,7 @@ def test_a_sync_write_holds_the_line_before_the_read_behind_it(mock_bus_factory,
         write = GroupSyncWrite(port, ph, A["Goal Position"], 4)
         for sid in IDS:
             write.addParam(sid, list((2048).to_bytes(4, "little")))
-        read = _group(port, ph)
+        read = present_current_group(port, ph)
 
         def cycle() -> int:
             assert write.txPacket() == COMM_SUCCESS

@@ -669,15 +669,18 @@ class SdkBus(Bus):
         self._notes.append(f"fast sync read failed 3 times ({last}); using sync read instead")
 
     # -- per cycle --------------------------------------------------------------------------
-    def write(self, cmd: Command) -> None:
+    def _goal_params(self, cmd: Command, buf: np.ndarray) -> list[int]:
+        """The SYNC WRITE parameter bytes of `cmd` (checked by the guard), filled into `buf`."""
         self.guard.check(cmd)
-        buf = self._write_buf
         names = buf.dtype.names or ()
         if "pos" in names:
             buf["pos"] = self.codec.goal_ticks(cmd.position_rad)
         if "cur" in names:
             buf["cur"] = self.codec.goal_current_raw(cmd.current_A)
-        param = list(buf.tobytes())
+        return list(buf.tobytes())
+
+    def write(self, cmd: Command) -> None:
+        param = self._goal_params(cmd, self._write_buf)
         result = self._call(
             "sync write",
             self.ph.syncWriteTxOnly,
@@ -693,14 +696,7 @@ class SdkBus(Bus):
 
     def sync_write_packet(self, cmd: Command) -> bytes:
         """The exact SYNC WRITE instruction packet `write(cmd)` sends (stuffed, with CRC)."""
-        self.guard.check(cmd)
-        buf = self._write_buf.copy()
-        names = buf.dtype.names or ()
-        if "pos" in names:
-            buf["pos"] = self.codec.goal_ticks(cmd.position_rad)
-        if "cur" in names:
-            buf["cur"] = self.codec.goal_current_raw(cmd.current_A)
-        param = list(buf.tobytes())
+        param = self._goal_params(cmd, self._write_buf.copy())
         body = [0xFE, 0, 0, 0x83]
         body += [self.write_address & 0xFF, self.write_address >> 8]
         body += [self.write_length & 0xFF, self.write_length >> 8, *param]

@@ -556,7 +556,6 @@ class HandSynthesizer:
         self._groups = G.groups
         g = cs.cse(g)
         nlp = {"x": x, "p": par, "f": cs.cse(obj), "g": g}
-        self._g_fun = cs.Function("g", [x, par], [g])
         self._points_fun = cs.Function(
             "hand_points", [x, par], [cs.vertcat(*hand_points) if hand_points else cs.SX(0, 1)])
         self._solver = self._make_solver(nlp)
