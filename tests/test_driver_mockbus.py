@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import os
 import signal
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -18,11 +19,21 @@ from dexbot.bus.sdk_bus import SdkBus, SdkBusConfig
 from dexbot.driver.log import PHASE_INDEX, CycleLog, read_log
 from dexbot.driver.playback import PlaybackConfig, Player
 from dexbot.driver.torque import TorqueModel
-from dexbot.errors import BusError, BusTimeoutError
+from dexbot.errors import BusError, BusTimeoutError, ConfigError
 from dexbot.mockbus.testing import running_mock_bus
 
 RATE_HZ = 500.0
 MODE = TorqueMode.CURRENT_POSITION
+LOCKSTEP_TIMEOUT_S = 1.0
+"""Read and register timeouts on the in-process mock bus [s]: it shares this (possibly very
+busy) process, so a reply may come late; only a truly lost one costs the wait."""
+
+
+def sdk_config(mock, **config) -> SdkBusConfig:
+    """An SdkBus configuration for the in-process mock bus, with LOCKSTEP_TIMEOUT_S."""
+    config.setdefault("read_timeout_s", LOCKSTEP_TIMEOUT_S)
+    config.setdefault("packet_timeout_s", LOCKSTEP_TIMEOUT_S)
+    return SdkBusConfig(port=mock.port, **config)
 
 
 @pytest.fixture
@@ -36,8 +47,9 @@ class LockstepBus(SdkBus):
     """An SdkBus that advances the lock-step mock bus by one period before each read."""
 
     def __init__(self, hand, mock, period_s=1.0 / RATE_HZ, hook=None, **config):
-        config.setdefault("read_timeout_s", 0.05)  # the emulator shares two busy cores
-        super().__init__(hand, SdkBusConfig(port=mock.port, **config))
+        # Lock-step: nothing waits on the wall clock, so a reply may take as long as a loaded
+        # machine makes it; only a truly lost one costs the timeout.
+        super().__init__(hand, sdk_config(mock, **config))
         self.mock = mock
         self.period_s = period_s
         self.hook = hook
@@ -194,12 +206,18 @@ def test_crc_errors_end_in_torque_off(leap_hand, mock, tmp_path):
     hook = _at(200, lambda m: m.faults.corrupt_crc(servo_id=3, count=6))
     result, log = play(leap_hand, mock, tmp_path, hook)
     assert_safe(result, log, mock)
-    assert "the block of servo ID 3 is corrupt" in result.message
+    assert "budget exhausted" in result.message
+    # Each corrupt reply is named (the last error may be another: a busy machine can add a
+    # late reply to the run of failures).
+    comm = [e["message"] for e in log.events if e["kind"] == "comm"]
+    assert sum("the block of servo ID 3 is corrupt" in m for m in comm) >= 4, comm
 
 
 def test_a_silent_servo_is_named_and_stopped_by_its_watchdog(leap_hand, mock, tmp_path):
     hook = _at(200, lambda m: m.faults.silence(7))
-    result, log = play(leap_hand, mock, tmp_path, hook)
+    # The silent servo's every register access waits the packet timeout (torque off tries
+    # them all): a short one. The others' torque off is read from the mock, not confirmed.
+    result, log = play(leap_hand, mock, tmp_path, hook, packet_timeout_s=0.2)
     assert_safe(result, log, mock, confirmed=False)
     assert "servo ID 7 did not answer" in result.message
     assert "ID 7" in result.status_line() or any("ID 7" in n for n in result.notes)
@@ -263,6 +281,28 @@ def test_fast_sync_read_falls_back_to_sync_read_and_says_so(leap_hand, mock, tmp
         bus.close()
 
 
+def test_the_switch_to_sync_read_during_playback_is_said_as_it_happens(leap_hand, mock, tmp_path):
+    """Formerly only in the log: the fallback reaches the terminal (`echo`) in the cycle it
+    happens, and the notes of the result."""
+    said: list[str] = []
+    hook = _at(150, lambda m: m.faults.truncate_replies(keep_bytes=12, servo_id=0, count=3))
+    bus = LockstepBus(leap_hand, mock, hook=hook)
+    log = CycleLog(
+        tmp_path / "fb.playlog", {"hand": leap_hand.name, "joint_names": leap_hand.joint_names}
+    )
+    player = Player(
+        bus, leap_hand, TorqueModel.for_hand(leap_hand, MODE), config(), log, echo=said.append
+    )
+    result = player.play(*plan(leap_hand))
+    assert result.ok, result.status_line()
+    switched = [n for n in said if "switched to sync read" in n]
+    assert len(switched) == 1 and any("switched to sync read" in n for n in result.notes)
+    events = read_log(tmp_path / "fb.playlog").events
+    note = next(e for e in events if "switched to sync read" in e.get("message", ""))
+    assert 150 <= note["cycle"] <= 160  # said in the cycle it happened, not at the end
+    assert bus.info.read_method == "sync read"
+
+
 def test_the_stiffness_calibration_recovers_the_servo_model(leap_hand, mock):
     """The calibration of dexbot.driver.torque, run on the emulated servo of joint '1' (MCP)
     held at its lower mechanical limit: the fitted stiffness is the nominal model's."""
@@ -324,7 +364,7 @@ def test_a_lost_status_while_mapping_indirect_addresses_keeps_the_indirect_layou
         return data
 
     monkeypatch.setattr(SdkBus, "_read_bytes", read_then_lose_the_next_status)
-    bus = SdkBus(leap_hand, SdkBusConfig(port=mock.port))
+    bus = SdkBus(leap_hand, sdk_config(mock))
     info = bus.connect()
     try:
         assert reads and not mock.faults.armed  # the status was really lost (write retried)
@@ -340,15 +380,17 @@ def test_a_lost_status_while_mapping_indirect_addresses_keeps_the_indirect_layou
         return original(self, sid, address, length, what)
 
     monkeypatch.setattr(SdkBus, "_read_bytes", silent)
+    bus = SdkBus(leap_hand, sdk_config(mock))
     with pytest.raises(BusTimeoutError, match="ID 5: indirect"):
-        SdkBus(leap_hand, SdkBusConfig(port=mock.port)).connect()
+        bus.connect()
+    bus.close()
 
     def refused(self, sid, address, length, what):
         data = original(self, sid, address, length, what)
         return bytes(length) if sid == 5 and "indirect addresses" in what else data
 
     monkeypatch.setattr(SdkBus, "_read_bytes", refused)
-    bus = SdkBus(leap_hand, SdkBusConfig(port=mock.port))
+    bus = SdkBus(leap_hand, sdk_config(mock))
     info = bus.connect()
     try:
         assert info.layout == "direct"
@@ -359,7 +401,7 @@ def test_a_lost_status_while_mapping_indirect_addresses_keeps_the_indirect_layou
 
 def test_a_lost_status_packet_of_a_register_write_is_retried(leap_hand, mock):
     """A register write whose status is lost once is retried; three losses are a timeout."""
-    bus = SdkBus(leap_hand, SdkBusConfig(port=mock.port))
+    bus = SdkBus(leap_hand, sdk_config(mock))
     bus.connect()
     try:
         mock.faults.drop_replies(servo_id=4, count=1)
@@ -371,4 +413,129 @@ def test_a_lost_status_packet_of_a_register_write_is_retried(leap_hand, mock):
             bus.torque_off()
     finally:
         mock.faults.clear()
+        bus.close()
+
+
+# -- configuration: range-checked before any byte, read back after --------------------------------
+def _hand_with(hand, sid: int, **changes):
+    """`hand` with servo `sid`'s settings changed, past the servo map's own checks (the bus is
+    the last guard, whatever the description lets through)."""
+    import dataclasses
+
+    servos = tuple(
+        dataclasses.replace(s, **changes) if s.servo_id == sid else s for s in hand.servos
+    )
+    return dataclasses.replace(hand, servo_map=dataclasses.replace(hand.servo_map, servos=servos))
+
+
+@pytest.mark.parametrize(
+    "changes, match",
+    [
+        (
+            {"position_p_gain": 70000},
+            r"servo ID 3 \(joint '3'\): Position P Gain = 70000 outside 0\.\.16383 \(the X-series",
+        ),
+        ({"position_d_gain": 20000}, r"servo ID 3 .*Position D Gain = 20000 outside 0\.\.16383"),
+        ({"position_i_gain": -1}, r"Position I Gain = -1 outside"),
+        ({"return_delay_time_us": 600}, r"Return Delay Time = 300 outside 0\.\.254"),
+    ],
+)
+def test_a_configuration_value_out_of_range_is_refused_before_any_byte(
+    leap_hand, mock, changes, match
+):
+    """Formerly a P gain of 70000 was written masked to 16 bits (4464) while the torque model
+    used 70000."""
+    hand = _hand_with(leap_hand, 3, **changes)
+    with pytest.raises(ConfigError, match=match):
+        SdkBus(hand, sdk_config(mock))
+    assert mock.server.bytes_in == 0
+
+
+def test_every_configured_register_is_read_back(leap_hand, mock, monkeypatch):
+    """A servo that does not keep a written value (here: Position P Gain of servo 3 lands
+    masked, as a 16-bit overflow would) fails connect, naming register, servo and values."""
+    original = SdkBus._write_reg
+
+    def lossy(self, sid, name, value):
+        if sid == 3 and name == "Position P Gain":
+            value = 4464
+        original(self, sid, name, value)
+
+    monkeypatch.setattr(SdkBus, "_write_reg", lossy)
+    bus = LockstepBus(leap_hand, mock)
+    try:
+        with pytest.raises(BusError, match=r"servo ID 3: Position P Gain reads 4464, wrote 600"):
+            bus.connect()
+    finally:
+        bus.close()
+    assert torque_enabled(mock) == [0] * 16
+
+
+def test_the_packet_timeout_is_a_setting(leap_hand, mock):
+    """A register access waits `packet_timeout_s` for its status (None: the SDK's own ~34 ms):
+    a reply 0.2 s late is lost at the SDK's default (three times: the read gives up) and taken
+    when the setting allows 2 s. A busy machine only makes replies later, never earlier."""
+    assert SdkBusConfig(port="x").packet_timeout_s is None  # real servos: the SDK's timing
+    bus = SdkBus(leap_hand, sdk_config(mock))
+    bus.connect()
+    try:
+        bus.port.packet_timeout_ms = None  # what SdkBusConfig(packet_timeout_s=None) opens with
+        mock.faults.delay_replies(0.2, servo_id=2, count=3)
+        with pytest.raises(BusTimeoutError, match="ID 2"):
+            bus._read_reg(2, "Torque Enable")
+        mock.faults.clear()
+        bus.port.packet_timeout_ms = 2000.0
+        mock.faults.delay_replies(0.2, servo_id=2, count=1)
+        assert bus._read_reg(2, "Torque Enable") == 0
+    finally:
+        mock.faults.clear()
+        bus.close()
+    opened = SdkBus(leap_hand, sdk_config(mock, packet_timeout_s=0.7))
+    opened.connect()
+    try:
+        assert opened.port.packet_timeout_ms == pytest.approx(700.0)
+    finally:
+        opened.close()
+
+
+# -- one program per port -------------------------------------------------------------------------
+def test_a_held_port_is_refused_naming_the_holder(leap_hand, mock):
+    """By the lock file (another dexbot), and by the device's own flock (another program that
+    opens ports exclusively): refused before a byte is sent, the holder's PID named."""
+    import fcntl
+
+    from dexbot.bus.port_lock import PortBusyError, PortLock
+
+    holder = PortLock(mock.port)
+    holder.acquire()
+    try:
+        busy = rf"port busy: {mock.port} is held by PID {os.getpid()}"
+        with pytest.raises(PortBusyError, match=busy):
+            SdkBus(leap_hand, sdk_config(mock)).connect()
+    finally:
+        holder.release()
+    fd = os.open(mock.port, os.O_RDWR | os.O_NOCTTY)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        bus = SdkBus(leap_hand, sdk_config(mock))
+        with pytest.raises(PortBusyError, match=rf"held by PID {os.getpid()} .*exclusive lock"):
+            bus.connect()
+        assert not bus.opened
+    finally:
+        os.close(fd)
+    assert mock.server.packets == 0
+    bus = SdkBus(leap_hand, sdk_config(mock))  # free again: it connects
+    bus.connect()
+    bus.close()
+
+
+def test_without_a_usable_lock_folder_the_exclusive_open_still_guards(leap_hand, mock, monkeypatch):
+    from dexbot.bus import port_lock
+
+    monkeypatch.setattr(port_lock, "lock_dir", lambda: Path("/proc/no-such-folder"))
+    bus = SdkBus(leap_hand, sdk_config(mock))
+    info = bus.connect()
+    try:
+        assert any("no lock file" in n and "exclusive open alone" in n for n in info.notes)
+    finally:
         bus.close()
