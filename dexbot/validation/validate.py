@@ -245,12 +245,12 @@ def _execution(physics: TaskPhysics, options: ValidationOptions) -> Iterator[_Ex
             initial_q=physics.initial_q,
             scene_options=physics.scene_options,
         ) as mock:
-            config = SdkBusConfig(port=mock.port, mode=mode, read_timeout_s=MOCKBUS_READ_TIMEOUT_S)
-            if hasattr(config, "packet_timeout_s"):  # the driver's register-access timeout
-                # (issue 11, landing with the driver's branch: then the ignore can go)
-                config = dataclasses.replace(  # type: ignore[call-arg]
-                    config, packet_timeout_s=MOCKBUS_READ_TIMEOUT_S
-                )
+            config = SdkBusConfig(
+                port=mock.port,
+                mode=mode,
+                read_timeout_s=MOCKBUS_READ_TIMEOUT_S,
+                packet_timeout_s=MOCKBUS_READ_TIMEOUT_S,
+            )
             bus = SdkBus(hand, config)
             clock = _MockBusClock(mock, hand, mode)
             yield _Execution(
