@@ -217,6 +217,7 @@ def build_scene(
     armature: float = 0.0,
     motors: bool = False,
     table_friction: float | None = None,
+    base_free: bool = False,
 ) -> mujoco.MjSpec:
     """The scene as an `MjSpec` (call `.compile()` for the `MjModel`).
 
@@ -230,6 +231,9 @@ def build_scene(
         motors: add a motor actuator (gear 1, unlimited) per hand joint.
         table_friction: the table's sliding friction with everything (priority 2); None:
             MuJoCo's default geom friction 1, combined by the larger value.
+        base_free: the hand's root on a free joint `BASE_JOINT` with armature
+            `BASE_ARMATURE` on its six dofs (a moving wrist: the caller drives it through
+            `qfrc_applied`, `dexbot.sim.task_physics.BaseDriver`).
     """
     if not (math.isfinite(timestep) and 0 < timestep <= 0.01):
         raise ConfigError(f"timestep: expected 0 < timestep <= 0.01 s, found {timestep}")
@@ -252,6 +256,8 @@ def build_scene(
     if quat.shape != (4,) or not abs(np.linalg.norm(quat) - 1.0) < 1e-6:
         raise ConfigError(f"hand_quat: expected a unit quaternion (w, x, y, z), found {hand_quat}")
     root.quat = quat
+    if base_free:
+        root.add_freejoint(name=BASE_JOINT).armature = BASE_ARMATURE
 
     hand_joints = set(hand.joint_names)
     for joint in spec.joints:
@@ -320,6 +326,12 @@ def build_scene(
             )
     return spec
 
+
+BASE_JOINT = "hand_base_free"
+"""The free joint of a moving hand base (`build_scene(base_free=True)`)."""
+BASE_ARMATURE = 100.0
+"""Armature of each dof of a moving base [kg, kg·m²]: the arm's inertia, so that the hand's own
+forces barely move the base the driver accelerates."""
 
 TABLE_PRIORITY = 2
 """Geom priority of a table given its own friction (above an object's priority 1)."""
