@@ -13,6 +13,18 @@ Functions (casadi.Function, SX):
     gravity:                (H_base, q) -> n  G(q) [N·m]
     mass_matrix:            (H_base, q) -> n×n  M(q) [kg·m²]
     bias:                   (H_base, q, qd) -> n  C(q, qd) qd + G(q) [N·m]
+    base_coupling:          (H_base, q) -> n×6  M_jb, the joints' rows of the floating-base
+                            mass matrix in its base columns [kg·m, kg·m²]
+    moving_base_bias:       (H_base, q, v_base, qd) -> n  the joints' rows of the floating-base
+                            bias (Coriolis, centrifugal, gravity) with the base moving [N·m]
+
+A moving base (a wrist carried by an arm) adds its motion to the hand's equation of motion: the
+joint rows of the floating-base dynamics M(q)[a_b; q̈] + h(q, [v_b; q̇]) are
+    M_jj q̈ + M_jb a_b + h_j(q, v_b, q̇),
+with the base twist v_b = (ṗ, ω) and its rate a_b = (p̈, ω̇), both in world coordinates (adam's
+mixed representation; p the URDF root's origin): the fictitious forces the fingers feel on an
+accelerating, turning base. With v_b = a_b = 0 this is the fixed-base `bias` (tested against
+MuJoCo's inverse dynamics of a free-floating hand, tests/test_kinematics.py).
 """
 
 from __future__ import annotations
@@ -105,6 +117,7 @@ class HandKinematics:
         self._q = cs.SX.sym("q", self.n)
         self._qd = cs.SX.sym("qd", self.n)
         self._p = cs.SX.sym("p_link", 3)
+        self._vb = cs.SX.sym("v_base", 6)
 
     def _check_link(self, link: str) -> None:
         if link not in self.links:
@@ -157,3 +170,18 @@ class HandKinematics:
         return cs.Function(
             "bias", [self._H, self._q, self._qd], [b], ["H_base", "q", "qd"], ["bias"]
         )
+
+    @functools.cached_property
+    def base_coupling(self) -> cs.Function:
+        """(H_base, q) -> n×6 M_jb: the joint rows, base columns of the floating-base mass matrix
+        (base acceleration a_b = (p̈, ω̇), world coordinates) [kg·m, kg·m²]."""
+        M = self._kd.mass_matrix_fun()(self._H, self._q)[6:, :6]
+        return cs.Function("base_coupling", [self._H, self._q], [M], ["H_base", "q"], ["M_jb"])
+
+    @functools.cached_property
+    def moving_base_bias(self) -> cs.Function:
+        """(H_base, q, v_base, qd) -> n: the joint rows of the floating-base bias force with the
+        base twist v_base = (ṗ [m/s], ω [rad/s]) in world coordinates [N·m]."""
+        b = self._kd.bias_force_fun()(self._H, self._q, self._vb, self._qd)[6:]
+        return cs.Function("moving_base_bias", [self._H, self._q, self._vb, self._qd], [b],
+                           ["H_base", "q", "v_base", "qd"], ["bias"])
