@@ -25,7 +25,15 @@ from dexbot.task.environment import (
     ExternalWrench,
     Spring,
 )
-from dexbot.task.model import HandSetup, ObjectSpec, PlannerSettings, Pose, Task
+from dexbot.task.model import (
+    WRIST_MODES,
+    HandSetup,
+    ObjectSpec,
+    PlannerSettings,
+    Pose,
+    Task,
+    Wrist,
+)
 from dexbot.task.motion import BOUNDARIES, Keyframe, ObjectTrajectory
 from dexbot.task.shapes import SHAPE_KINDS, Box, Capsule, Cylinder, Ellipsoid, Shape, Sphere
 
@@ -33,7 +41,11 @@ _TOP = {
     "name", "description", "hand", "grasp", "object", "trajectory", "environment",
     "external_wrenches", "planner",
 }
-_HAND = {"name", "base_position_m", "base_orientation"}
+_HAND = {"name", "base_position_m", "base_orientation", "wrist"}
+_WRIST_PRESCRIBED = {"boundary", "keyframes"}
+_WRIST_PLANNED = {"position_lower_m", "position_upper_m", "max_speed_m_s",
+                  "max_acceleration_m_s2", "weight"}
+_WRIST = {"mode"} | _WRIST_PRESCRIBED | _WRIST_PLANNED
 _GRASP = {"joint_angles_rad"}
 _SHAPE_FIELDS = {
     "box": {"size_m"},
@@ -274,18 +286,25 @@ def _trajectory(r: Reader, raw: Any, initial: Pose, base: Pose, object_frame: st
                 ) -> ObjectTrajectory:
     m = r.mapping(raw if raw is not None else {}, "trajectory", _TRAJ)
     world = _frame(r, m.get("frame"), "trajectory.frame", object_frame) == "world"
-    to_base = _inverse(base)
+    return _keyframed(r, m, "trajectory", initial, _inverse(base) if world else None,
+                      "the object's initial pose (object.position_m {p}, orientation {q})")
+
+
+def _keyframed(r: Reader, m: dict, where: str, initial: Pose, to_frame: Pose | None,
+               initial_name: str) -> ObjectTrajectory:
+    """The C² trajectory of `m`'s `boundary` and `keyframes` (under `where`), starting at
+    `initial` at t = 0; each keyframe pose is mapped by `to_frame` (if any) first."""
     boundary = m.get("boundary", "rest")
     if boundary not in BOUNDARIES:
-        raise r.fail("trajectory.boundary", f"expected one of {list(BOUNDARIES)}, found "
-                                            f"{boundary!r}")
+        raise r.fail(f"{where}.boundary", f"expected one of {list(BOUNDARIES)}, found "
+                                          f"{boundary!r}")
     raw_frames = m.get("keyframes") or []
     if not isinstance(raw_frames, list):
-        raise r.fail("trajectory.keyframes", f"expected a list, found {raw_frames!r}")
+        raise r.fail(f"{where}.keyframes", f"expected a list, found {raw_frames!r}")
     keyframes: list[Keyframe] = []
     last = initial
     for i, kf in enumerate(raw_frames):
-        w = f"trajectory.keyframes[{i}]"
+        w = f"{where}.keyframes[{i}]"
         km = r.mapping(kf, w, _KEYFRAME, {"time_s"})
         t = r.number(km["time_s"], f"{w}.time_s", most=np.inf)
         if t < 0:
@@ -296,8 +315,8 @@ def _trajectory(r: Reader, raw: Any, initial: Pose, base: Pose, object_frame: st
             if "position_m" in km else (0.0, 0.0, 0.0),
             r.orientation(km["orientation"], f"{w}.orientation") if "orientation" in km
             else (1.0, 0.0, 0.0, 0.0))
-        if world:
-            given = to_base.compose(given)
+        if to_frame is not None:
+            given = to_frame.compose(given)
         pos = given.position_m if "position_m" in km else last.position_m
         quat = given.quat_wxyz if "orientation" in km else last.quat_wxyz
         last = Pose(pos, quat)
@@ -305,7 +324,7 @@ def _trajectory(r: Reader, raw: Any, initial: Pose, base: Pose, object_frame: st
     for i in range(1, len(keyframes)):
         if keyframes[i].time_s <= keyframes[i - 1].time_s:
             raise r.fail(
-                "trajectory.keyframes",
+                f"{where}.keyframes",
                 f"expected strictly increasing time_s, found {keyframes[i - 1].time_s} then "
                 f"{keyframes[i].time_s} (keyframes {i - 1} and {i})",
             )
@@ -318,12 +337,51 @@ def _trajectory(r: Reader, raw: Any, initial: Pose, base: Pose, object_frame: st
             np.roll(initial.quat_wxyz, -1))
         if (np.linalg.norm(np.subtract(first.position_m, initial.position_m)) > 1e-6
                 or dq.magnitude() > 1e-6):
-            raise r.fail("trajectory.keyframes[0]",
-                         "a keyframe at time_s = 0 must equal the object's initial pose "
-                         f"(object.position_m {list(initial.position_m)}, orientation "
-                         f"{list(initial.quat_wxyz)}); found {list(first.position_m)}, "
-                         f"{list(first.quat_wxyz)}")
+            what = initial_name.format(p=list(initial.position_m), q=list(initial.quat_wxyz))
+            raise r.fail(f"{where}.keyframes[0]",
+                         f"a keyframe at time_s = 0 must equal {what}; found "
+                         f"{list(first.position_m)}, {list(first.quat_wxyz)}")
     return ObjectTrajectory(keyframes, boundary)
+
+
+def _wrist(r: Reader, raw: Any, base: Pose) -> Wrist:
+    """`hand.wrist`: a prescribed (world-frame keyframes of the base) or planned base."""
+    m = r.mapping(raw, "hand.wrist", _WRIST, {"mode"})
+    mode = m["mode"]
+    if mode not in WRIST_MODES:
+        raise r.fail("hand.wrist.mode", f"expected one of {list(WRIST_MODES)}, found {mode!r}")
+    keys = _WRIST_PRESCRIBED if mode == "prescribed" else _WRIST_PLANNED
+    extra = sorted(set(m) - keys - {"mode"})
+    if extra:
+        raise r.fail(f"hand.wrist.{extra[0]}", f"not a key of a {mode} wrist; expected "
+                                               f"{sorted(keys)}")
+    missing = sorted(k for k in keys - {"weight", "boundary"} if k not in m)
+    if missing:
+        raise r.fail(f"hand.wrist.{missing[0]}", f"a {mode} wrist expects {missing}")
+    if mode == "prescribed":
+        if not m.get("keyframes"):
+            raise r.fail("hand.wrist.keyframes", "a prescribed wrist expects at least one "
+                                                 "keyframe of the base's world pose")
+        traj = _keyframed(r, m, "hand.wrist", base, None,
+                          "the base's pose (hand.base_position_m {p}, base_orientation {q})")
+        return Wrist(mode="prescribed", trajectory=traj)
+    lo = r.vector(m["position_lower_m"], "hand.wrist.position_lower_m", most=MAX_SIZE_M)
+    hi = r.vector(m["position_upper_m"], "hand.wrist.position_upper_m", most=MAX_SIZE_M)
+    if np.any(lo > 0) or np.any(hi < 0):
+        raise r.fail("hand.wrist.position_lower_m", "expected lower ≤ 0 ≤ upper per axis (offsets "
+                                                    f"from the base's pose at t = 0), found "
+                                                    f"{lo.tolist()}, {hi.tolist()}")
+    return Wrist(
+        mode="planned",
+        position_lower_m=tuple(float(v) for v in lo),  # type: ignore[arg-type]
+        position_upper_m=tuple(float(v) for v in hi),  # type: ignore[arg-type]
+        max_speed_m_s=r.number(m["max_speed_m_s"], "hand.wrist.max_speed_m_s", positive=True,
+                               most=10.0, unit="m/s"),
+        max_acceleration_m_s2=r.number(m["max_acceleration_m_s2"],
+                                       "hand.wrist.max_acceleration_m_s2", positive=True,
+                                       most=1000.0, unit="m/s²"),
+        weight=r.number(m.get("weight", 1.0), "hand.wrist.weight", nonneg=True, most=1e6),
+    )
 
 
 def _inverse(pose: Pose) -> Pose:
@@ -489,7 +547,8 @@ def _hand(r: Reader, raw: Any, task_dir: Path | None) -> tuple[HandSetup, list[s
     except ConfigError as exc:
         raise r.fail("hand.name", f"unknown or broken hand {m['name']!r}: {exc}") from exc
     base = r.pose(m.get("base_position_m"), m.get("base_orientation"), "hand.base_")
-    return HandSetup(name, base), list(servo_map.joint_names)
+    wrist = _wrist(r, m["wrist"], base) if m.get("wrist") is not None else None
+    return HandSetup(name, base, wrist), list(servo_map.joint_names)
 
 
 def task_from_dict(raw: Any, source: str = "<task>", path: Path | None = None) -> Task:
@@ -538,9 +597,10 @@ def task_from_dict(raw: Any, source: str = "<task>", path: Path | None = None) -
     )
     planner = _planner(r, top.get("planner"))
     trajectory = _trajectory(r, top.get("trajectory"), obj.pose, hand.base, frame)
-    frames = (trajectory.end_s - trajectory.start_s) * planner.frame_rate_hz
+    end = max(trajectory.end_s, hand.wrist.end_s if hand.wrist is not None else 0.0)
+    frames = (end - trajectory.start_s) * planner.frame_rate_hz
     if frames > MAX_FRAMES:
-        raise r.fail("trajectory.keyframes", f"{trajectory.end_s:g} s at "
+        raise r.fail("trajectory.keyframes", f"{end:g} s at "
                      f"{planner.frame_rate_hz:g} Hz is {frames:.0f} frames; expected at most "
                      f"{MAX_FRAMES}")
     name = top.get("name", path.stem if path else "task")

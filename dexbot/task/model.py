@@ -8,7 +8,12 @@ world frame. `Task.object_states(frames)` gives the object trajectory in the wor
 is what the force planner uses.
 
 Frame k is at time k / frame_rate_hz [s]; the task has frames 0 .. n_frames - 1, the last one at
-the last keyframe.
+the last keyframe (of the object or the wrist, whichever is later).
+
+A moving wrist (`hand.wrist`, `Wrist`): an arm carries the hand base. "prescribed": the base
+follows world-frame keyframes (`Task.base_states`, interpolated as the object's: cubic splines
+and scipy's rotation spline). "hand_base" then means the base's pose at t = 0 (`hand.base`, the
+grasp's frame), a fixed frame: the object's keyframes do not follow the wrist by themselves.
 """
 
 from __future__ import annotations
@@ -24,7 +29,7 @@ from scipy.spatial.transform import Rotation
 
 from dexbot.errors import TaskError
 from dexbot.task.environment import EnvironmentContact, ExternalWrench, Spring
-from dexbot.task.motion import ObjectStates, ObjectTrajectory
+from dexbot.task.motion import Keyframe, ObjectStates, ObjectTrajectory
 from dexbot.task.shapes import Shape
 
 if TYPE_CHECKING:
@@ -65,12 +70,47 @@ class Pose:
         return Pose((float(p[0]), float(p[1]), float(p[2])), quat)
 
 
+WRIST_MODES = ("prescribed", "planned")
+
+
+@dataclass(frozen=True)
+class Wrist:
+    """How the hand base moves (the arm's degrees of freedom, Liu 2009 §1, §6).
+
+    Attributes:
+        mode: "prescribed" (the base follows `trajectory`, the arm's own controller drives it)
+            or "planned" (the base pose is a variable of the synthesis, within the bounds below).
+        trajectory: prescribed: the base's world pose over time (its keyframes in the world
+            frame, the first at t = 0 equal to `HandSetup.base`).
+        position_lower_m, position_upper_m: planned: the base's position offsets from its pose
+            at t = 0, world axes [m].
+        max_speed_m_s: planned: bound on each component of the base's velocity [m/s].
+        max_acceleration_m_s2: planned: bound on each component of its acceleration [m/s²].
+        weight: planned: w_b of the objective's base-motion term w_b Σ(Δp/1 cm)² per frame.
+    """
+
+    mode: str
+    trajectory: ObjectTrajectory | None = None
+    position_lower_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    position_upper_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    max_speed_m_s: float = 0.0
+    max_acceleration_m_s2: float = 0.0
+    weight: float = 0.0
+
+    @property
+    def end_s(self) -> float:
+        """The last keyframe's time (0 for a planned wrist) [s]."""
+        return self.trajectory.end_s if self.trajectory is not None else 0.0
+
+
 @dataclass(frozen=True)
 class HandSetup:
-    """Which hand (a folder name under hardware/ or a path) and its base pose in the world."""
+    """Which hand (a folder name under hardware/ or a path), its base pose in the world at
+    t = 0, and how the base moves (None: fixed)."""
 
     name: str
     base: Pose = field(default_factory=Pose)
+    wrist: Wrist | None = None
 
 
 @dataclass(frozen=True)
@@ -163,7 +203,10 @@ class Task:
     @property
     def n_frames(self) -> int:
         """Number of frames, 0 .. last keyframe."""
-        span = self.trajectory.end_s - self.trajectory.start_s
+        end = self.trajectory.end_s
+        if self.hand.wrist is not None:
+            end = max(end, self.hand.wrist.end_s)
+        span = end - self.trajectory.start_s
         return math.floor(span * self.planner.frame_rate_hz + 1e-9) + 1
 
     def frame_time_s(self, k: int | Vec) -> Vec:
@@ -210,9 +253,33 @@ class Task:
         if bad:
             raise TaskError(f"{self._where()}grasp outside the joint limits [rad]: {bad}")
 
-    def base_matrix(self) -> Vec:
-        """4×4 world pose of the hand base: the H_base of `HandKinematics`."""
-        return self.hand.base.matrix
+    @property
+    def moving_base(self) -> bool:
+        """The hand base moves (a prescribed or planned wrist)."""
+        return self.hand.wrist is not None
+
+    def base_states(self, frames: Vec | list[int] | range) -> ObjectStates:
+        """The hand base's world-frame states at `frames` (its pose, twist and its rate; the
+        base's origin is the URDF root's). A fixed base, or a planned wrist before planning, is
+        at rest at `hand.base`."""
+        times = self.frame_time_s(np.asarray(list(frames)))
+        wrist = self.hand.wrist
+        if wrist is not None and wrist.trajectory is not None:
+            return wrist.trajectory.states(times)
+        base = self.hand.base
+        still = ObjectTrajectory([Keyframe(0.0, base.position_m, base.quat_wxyz)])
+        return still.states(times)
+
+    def base_matrix(self, k: int = 0) -> Vec:
+        """4×4 world pose of the hand base at frame k: the H_base of `HandKinematics`."""
+        wrist = self.hand.wrist
+        if wrist is None or wrist.trajectory is None:
+            return self.hand.base.matrix
+        s = self.base_states([k])
+        T = np.eye(4)
+        T[:3, :3] = s.rotation[0]
+        T[:3, 3] = s.position_m[0]
+        return T
 
     def _where(self) -> str:
         return f"{self.path}: " if self.path else f"task {self.name!r}: "
