@@ -429,6 +429,11 @@ def _task_mapping(spec: GraspSpec, hand_name: str, f: _Frame, sol: GraspSolution
                                                 else Computed(t_b, 6))}
     if "base_orientation" in hand_raw:
         hand["base_orientation"] = hand_raw["base_orientation"]
+    if isinstance(hand_raw.get("wrist"), dict):  # keyframes relative to the base at the grasp
+        hand["wrist"] = {k: (_keyframes(spec, v, np.asarray(t_b, float), f.R_b)
+                             if k == "keyframes" else v) for k, v in hand_raw["wrist"].items()}
+    elif "wrist" in hand_raw:
+        hand["wrist"] = hand_raw["wrist"]
     task["hand"] = hand
     task["grasp"] = {"joint_angles_rad": Commented(
         {n: Computed(float(v), 6, fixed=True) for n, v in zip(names, sol.q, strict=True)},
@@ -585,6 +590,7 @@ def make_grasp(spec: GraspSpec | dict, hand: Hand | str | Path | None = None,
     raw = spec.raw
     hand_raw = dict(raw["hand"])
     hand_raw.pop("place", None)
+    hand_raw.pop("wrist", None)  # the grasp is at t = 0; the wrist's keyframes are relative
     hand_raw["name"] = str(hand_obj.folder)
     provisional = {
         "name": spec.name, "hand": hand_raw,

@@ -5,7 +5,9 @@ A spec is a task file without the grasp's joint angles, plus what the grasp is m
     name, description               as in a task (the name defaults to the spec file's name)
     hand:     name, base_orientation, and base_position_m or
               place: {object_face | object_point_m, world_point_m}   (base placed so that this
-                     object point, at the grasp, is at this world point: a box on a table)
+                     object point, at the grasp, is at this world point: a box on a table),
+              optional wrist: as in a task, its keyframes also relative to the base's pose at
+                     the grasp ({time_s, offset_m (world axes), rotation (base axes)})
     object:   as in a task; free_position: true lets the grasp move the object to where the
               hand holds it (position_m is then a guess)
     grasp:    nominal_joint_angles_rad (a pose to stay near; joints not named: 0),
@@ -35,7 +37,7 @@ Vec = NDArray[np.float64]
 
 _TOP = {"name", "description", "hand", "object", "grasp", "trajectory", "environment",
         "external_wrenches", "planner"}
-_HAND = {"name", "base_position_m", "base_orientation", "place"}
+_HAND = {"name", "base_position_m", "base_orientation", "place", "wrist"}
 _PLACE = {"object_point_m", "object_face", "world_point_m"}
 _GRASP = {"nominal_joint_angles_rad", "contacts", "fingertips", "target_weight"}
 _CONTACT = {"link", "face", "target_m", "exact", "hand_point_m", "surface", "clearance_m"}
