@@ -15,6 +15,7 @@ from dexbot.planner.contacts import Contact
 from dexbot.planner.friction import default_tangent
 from dexbot.planner.patches import Patch, box_face, object_patch, patch_from_surface
 from dexbot.planner.synthesis import ContactSlot
+from dexbot.planner.wrist import WristTrack
 from dexbot.robot.hand import Hand
 from dexbot.robot.surfaces import ContactSurface
 from dexbot.task.model import Task
@@ -42,7 +43,7 @@ class ContactBook:
     Args:
         task, hand: the problem.
         states: the object's states at the plan's frames.
-        base: the hand's base pose (4×4, world).
+        wrist: the hand base's pose at each frame (world).
 
     Attributes:
         geometry: contact id -> its `ContactGeometry`.
@@ -51,11 +52,12 @@ class ContactBook:
             `planner.friction_margin`).
     """
 
-    def __init__(self, task: Task, hand: Hand, states: ObjectStates, base: Vec):
+    def __init__(self, task: Task, hand: Hand, states: ObjectStates, wrist: WristTrack):
         self.task = task
         self.hand = hand
         self.states = states
-        self.H = base
+        self.wrist = wrist
+        self.H = wrist.pose(0)
         self.kin = hand.kinematics
         self.shape = task.object.shape
         self.spring = task.object.spring
@@ -67,12 +69,13 @@ class ContactBook:
         self._pos_fun: dict[str, cs.Function] = {}
         self._deformation: dict[int, float] = {}
 
-    def x_link(self, link: str, q: Vec, h: Vec) -> Vec:
+    def x_link(self, link: str, q: Vec, h: Vec, k: int) -> Vec:
+        """World position of the link point h at joint angles q, the base at frame k [m]."""
         f = self._pos_fun.get(link)
         if f is None:
             f = self.kin.point_position(link)
             self._pos_fun[link] = f
-        return np.asarray(f(self.H, q, h)).ravel()
+        return np.asarray(f(self.wrist.pose(k), q, h)).ravel()
 
     def p_offset(self, p: Vec, k: int) -> Vec:
         """Displacement of object point p by the spring's deformation at frame k
@@ -105,7 +108,7 @@ class ContactBook:
         also fix the link's tilt)."""
         if surface.kind not in ("sphere", "capsule"):
             return None
-        T = np.asarray(self.kin.link_pose(surface.link)(self.H, q))
+        T = np.asarray(self.kin.link_pose(surface.link)(self.wrist.pose(k), q))
         R, o = self.states.rotation[k], self.states.position_m[k]
         centre = R.T @ (T[:3, :3] @ surface.pos + T[:3, 3] - o)  # object frame
         axis = R.T @ T[:3, :3] @ surface.rot[:, 2]
@@ -175,7 +178,7 @@ class ContactBook:
             hp = patch_from_surface(surface, c.h)
         if op is None:
             op = object_patch(self.shape, c.p)
-        gap0 = self.x_link(c.link, q, c.h) - self.x_obj(c.p, k)
+        gap0 = self.x_link(c.link, q, c.h, k) - self.x_obj(c.p, k)
         est = int(c.established_frame)
         self.geometry[c.id] = ContactGeometry(hp, op, gap0, k, est,
                                                 ContactSlot(c.link, hp, op))

@@ -71,7 +71,7 @@ def contact_input(book: ContactBook, c: Contact, i: int, plan: ForcePlan, k: int
         tangent=R_now @ np.asarray(c.tangent, float),
         h_prev=np.asarray(c.h, float),
         p_prev=np.asarray(c.p, float),
-        x_h_prev=x_h[c.id] if c.id in x_h else book.x_link(c.link, q_prev, c.h),
+        x_h_prev=x_h[c.id] if c.id in x_h else book.x_link(c.link, q_prev, c.h, k - 1),
         x_p_prev=book.x_obj(c.p, k - 1),
         slip_axes=T,
         slip=mode,
@@ -94,7 +94,7 @@ def updated_contact(book: ContactBook, c: Contact, res: FrameResult, i: int, k: 
     tangent = tangent / nt if nt > 1e-9 else c.tangent
     state, slip = ContactState.STATIC, None
     if k >= geo.established_frame and ci.slip is SlipMode.SLIDE:
-        disp = (book.x_link(c.link, res.q, c.h) - ci.x_h_prev) - (
+        disp = (book.x_link(c.link, res.q, c.h, k) - ci.x_h_prev) - (
             book.x_obj(c.p, k) - ci.x_p_prev)
         v = disp / book.dt
         n_w = book.states.rotation[k] @ normal

@@ -12,6 +12,7 @@ from dexbot.errors import InfeasibleWrenchError, PlanningError
 from dexbot.planner.contacts import Contact, ContactState
 from dexbot.planner.forces import ForcePlan, ForcePlanner
 from dexbot.planner.plan_types import PlanOptions
+from dexbot.planner.wrist import WristTrack
 from dexbot.robot.hand import Hand
 from dexbot.task.model import Task
 from dexbot.task.motion import ObjectStates
@@ -26,6 +27,7 @@ class ForceStage:
         task, hand: the problem.
         options: the run's settings (the force QP's solver and fallback).
         states: the object's states at the plan's frames.
+        wrist: the hand base's poses (None: the task's base at every frame).
 
     Attributes:
         planners: the force planner, and a second one on the fallback solver once needed.
@@ -34,8 +36,10 @@ class ForceStage:
         fallbacks: windows the fallback solver planned.
     """
 
-    def __init__(self, task: Task, hand: Hand, options: PlanOptions, states: ObjectStates):
+    def __init__(self, task: Task, hand: Hand, options: PlanOptions, states: ObjectStates,
+                 wrist: WristTrack | None = None):
         self.task = task
+        self.wrist = wrist
         self.hand = hand
         self.options = options
         self.states = states
@@ -47,9 +51,14 @@ class ForceStage:
         """The force planner, and a second one with another QP solver for the windows the first
         solver fails on (created on first need)."""
         if not self.planners:
-            self.planners.append(ForcePlanner(self.task, self.hand,
-                                          qp_solver=self.options.force_qp_solver))
+            self.planners.append(self._planner(self.options.force_qp_solver))
         return self.planners
+
+    def _planner(self, solver: str) -> ForcePlanner:
+        fp = ForcePlanner(self.task, self.hand, qp_solver=solver)
+        if self.wrist is not None and self.wrist.moving:
+            fp.base_pose = self.wrist.pose
+        return fp
 
     def plan_once(self, k: int, contacts: list[Contact], q: Vec) -> ForcePlan:
         """One window with the current applied forces as the anchor of Eq. 3; falls back to the
@@ -64,7 +73,7 @@ class ForceStage:
             if not fallback or fallback == self.options.force_qp_solver:
                 raise
             if len(fps) == 1:
-                fps.append(ForcePlanner(self.task, self.hand, qp_solver=fallback))
+                fps.append(self._planner(fallback))
             plan = fps[1].plan(k, contacts, q=q, previous_forces=self.applied)
             self.fallbacks += 1
         R = self.states.rotation[min(k, len(self.states.rotation) - 1)]

@@ -49,6 +49,7 @@ from dexbot.planner.plan_types import FrameRecord, PlanOptions, PlanResult
 from dexbot.planner.synthesis import NLPSolver, SlipMode, SynthesizerCache
 from dexbot.planner.synthesis_stage import CONVEXIFIED_SUFFIX, SynthesisStage
 from dexbot.planner.threads import single_threaded_blas
+from dexbot.planner.wrist import WristTrack
 from dexbot.robot.hand import Hand
 from dexbot.task.model import Task
 
@@ -82,7 +83,6 @@ class Planner:
         self.hand = hand
         self.options = options or PlanOptions()
         self.cache = cache if cache is not None else SynthesizerCache()
-        self.H = np.asarray(task.base_matrix(), float)
         self.kin = hand.kinematics
         self.dt = float(task.dt_s)
         n_task = int(task.n_frames)
@@ -93,7 +93,9 @@ class Planner:
                 f"task {task.name!r}: expected at least 2 frames to plan, found {self.n_frames}"
             )
         self.states = task.object_states(range(self.n_frames))
-        self.book = ContactBook(task, hand, self.states, self.H)
+        self.wrist = WristTrack(task, self.n_frames)
+        self.H = self.wrist.pose(0)
+        self.book = ContactBook(task, hand, self.states, self.wrist)
 
     # -- the loop ---------------------------------------------------------------------------
     def run(self, progress: Callable[[int, int], None] | None = None) -> PlanResult:
@@ -109,7 +111,7 @@ class Planner:
         contacts = detect_contacts(hand, task)
         self.cache.reset_warm_starts()  # a plan never depends on an earlier one
         book = self.book
-        forces = ForceStage(task, hand, opt, self.states)
+        forces = ForceStage(task, hand, opt, self.states, self.wrist)
         synthesis = SynthesisStage(book, forces, self.cache, opt)
         x_h: dict[str, Vec] = {}  # contact id -> world position of h at the last frame
         t0 = time.perf_counter()
@@ -149,6 +151,8 @@ class Planner:
             res, inputs, solver_used, built = synthesis.solve(k, contacts, plan, q_prev,
                                                               q_prev2, ubar, w_u, w_q, x_h)
             build_time += built
+            if 0 in res.base:
+                self.wrist.record(k, res.base[0])
             n_slide_frames += int(any(ci.slip is SlipMode.SLIDE for ci in inputs))
             rows = []
             new_contacts = []
@@ -207,7 +211,9 @@ class Planner:
         }
         return PlanResult(t=t, q=q, qd=qd, u=u, object_pos=np.array(self.states.position_m),
                           object_quat=quat, records=records, equilibrium=eq,
-                          contact_ids=list(book.ids), stats=stats)
+                          contact_ids=list(book.ids), stats=stats,
+                          wrist_pos=self.wrist.positions(), wrist_quat=self.wrist.quaternions(),
+                          wrist_mode=self.wrist.mode)
 
 
 def plan_task(task: Task, hand: Hand | None = None, options: PlanOptions | None = None,

@@ -8,6 +8,8 @@ makes the file self-describing:
         [kg], friction), the YAML text of the task file;
     planner: the objective ("equilibrium" ‖u − ū‖², Eq. 8, or "min_motion" ‖q − q^{k-1}‖²,
         the ablation), window n, solver settings, equilibrium torques ū [N·m];
+    wrist: the hand base's mode (fixed, prescribed, planned; its poses are the arrays
+        wrist_pos, wrist_quat);
     contacts: contact_id → name, link, whether added by §4.3, the frame it was added and
         established;
     statistics: frames, contacts added, largest scaled constraint residual, largest residual
@@ -99,6 +101,7 @@ def plan_header(task: Task, result: PlanResult, options: PlanOptions) -> dict[st
             "ubar_Nm": result.equilibrium.torque_Nm,
             "ubar_cap_ratio": result.equilibrium.cap_ratio,
         },
+        "wrist": {"mode": result.wrist_mode},
         "contacts": {str(k): v for k, v in sorted(contacts.items())},
         "statistics": {
             **result.stats,
@@ -122,4 +125,6 @@ def to_trajectory(hand: Hand, task: Task, result: PlanResult, options: PlanOptio
         hand, result.t, result.q, result.qd, result.u,
         object_pos=result.object_pos, object_quat=result.object_quat,
         contacts=ContactRecords.from_rows(rows), header=plan_header(task, result, options),
+        wrist_pos=result.wrist_pos if len(result.wrist_pos) else None,
+        wrist_quat=result.wrist_quat if len(result.wrist_quat) else None,
     )

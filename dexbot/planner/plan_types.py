@@ -67,7 +67,9 @@ class FrameRecord:
 
 @dataclass
 class PlanResult:
-    """A finished plan: per-frame arrays and records, and run statistics."""
+    """A finished plan: per-frame arrays and records, and run statistics; the hand base's
+    world pose per frame (`wrist_pos` [m], `wrist_quat` (w, x, y, z); constant for a fixed
+    base) and its mode (fixed, prescribed, planned)."""
 
     t: Vec
     q: Vec
@@ -79,3 +81,6 @@ class PlanResult:
     equilibrium: Equilibrium
     contact_ids: list[str]
     stats: dict[str, Any]
+    wrist_pos: Vec = field(default_factory=lambda: np.zeros((0, 3)))
+    wrist_quat: Vec = field(default_factory=lambda: np.zeros((0, 4)))
+    wrist_mode: str = "fixed"

@@ -88,14 +88,18 @@ class SynthesisStage:
                 may.append(m)
             if allow_slide and not any(may):
                 break
+            wrist = book.wrist
             frame = FrameInput(
-                dt=book.dt, q_prev=q_prev, q_prev2=q_prev2, ubar=ubar, base_poses=[book.H],
+                dt=book.dt, q_prev=q_prev, q_prev2=q_prev2, ubar=ubar,
+                base_poses=[wrist.pose(k)],
                 object_rot=[book.states.rotation[k]], object_pos=[book.states.position_m[k]],
                 contacts=inputs, w_u=w_u, w_q=w_q, line_wrench=line_wrench,
+                bases=[wrist.input(k)] if wrist.moving else None,
             )
             for so in self.solvers(inputs):
                 n_cached = len(self.cache)
-                syn = self.cache.get([book.hand], 1, slots, so)
+                syn = self.cache.get([book.hand], 1, slots, so,
+                                     (wrist.mode,) if wrist.moving else None)
                 if len(self.cache) > n_cached:
                     built += syn.build_time_s
                 res = syn.solve(frame)

@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 
 import casadi as cs
 import numpy as np
@@ -88,6 +89,9 @@ class ForcePlanner:
         self._q_now: Vec | None = None
         self._jac_funs: dict[tuple[str, ...], BufferedFunction] = {}  # links -> Jᵀ and G
         self._base_col = np.asarray(task.base_matrix(), dtype=float).ravel(order="F")
+        self.base_pose: Callable[[int], Vec] = task.base_matrix
+        """The hand base's 4×4 world pose at a frame (the planner loop's, for a planned wrist):
+        where the torque-cap rows and §4.3's candidate points put the hand."""
         self._grasp_q: Vec | None = None
         self._adder: ContactAdder | None = None
 
@@ -124,16 +128,19 @@ class ForcePlanner:
         return self._lps[layout]
 
     # -- the window problem ------------------------------------------------------------------
-    def _torque_blocks(self, contacts: list[Contact]) -> tuple[Vec, Vec, Vec]:
+    def _torque_blocks(self, k: int, contacts: list[Contact]) -> tuple[Vec, Vec, Vec]:
         """Jᵀ of each contact point at the current pose (world) and the torque bounds
-        −τ̄ − G(q), τ̄ − G(q): the linearised caps of Eq. 5 (at rest, u = G + Σ Jᵀ f)."""
+        −τ̄ − G(q), τ̄ − G(q): the linearised caps of Eq. 5 (at rest, u = G + Σ Jᵀ f; on a
+        moving base at its pose of frame k, without the base's fictitious forces)."""
         q = self._q_now if self._q_now is not None else self._grasp
         links = tuple(con.link for con in contacts)
         fun = self._jac_funs.get(links)
         if fun is None:
             fun = BufferedFunction(_torque_function(self.hand, links))
             self._jac_funs[links] = fun
-        out = fun(H=self._base_col, q=q,
+        H = (self._base_col if not self.task.moving_base
+             else np.asarray(self.base_pose(k), dtype=float).ravel(order="F"))
+        out = fun(H=H, q=q,
                   h=np.concatenate([con.h for con in contacts]))
         JT = out["JT"].reshape(len(contacts), self._n_torque, 3)  # each J column-major
         G = out["G"]
@@ -186,7 +193,7 @@ class ForcePlanner:
             mu[m:] = [ep.friction for ep in self.env_points]
         JT = tq_lo = tq_hi = None
         if self._n_torque and m:
-            JT, tq_lo, tq_hi = self._torque_blocks(contacts)
+            JT, tq_lo, tq_hi = self._torque_blocks(k, contacts)
         return WindowProblem(
             F=F, free=free, static=static, R=fr.R[idx], b=fr.b[idx], axis=fr.spring_axis[idx],
             spring_rhs=fr.spring_rhs_base[idx] - fr.ext_plus_axial[idx], p=p, side=side,
@@ -263,7 +270,7 @@ class ForcePlanner:
         q_now = q if q is not None else self.task.grasp_vector(self.hand.joint_names)
         out = self.adder.add(
             k, range(k, k + self.n), contacts,
-            lambda: link_poses(self.hand, q_now, self.task.base_matrix()), self._force_order)
+            lambda: link_poses(self.hand, q_now, self.base_pose(k)), self._force_order)
         if out.failing:
             assert out.unbalanced is not None
             why = ("at the current frame, where no contact can be added in time"
@@ -365,7 +372,7 @@ class ForcePlanner:
         """The contact §4.3 would add next to `source` at hand pose q [rad]: the hand point
         closest to source.h on a link other than the excluded ones (default: every link of
         `source` only), and the object point closest to it at frame k."""
-        poses = link_poses(self.hand, q, self.task.base_matrix())
+        poses = link_poses(self.hand, q, self.base_pose(k))
         excluded = {source.link} if exclude_links is None else set(exclude_links) | {source.link}
         return self.adder.candidate(source, excluded, poses, k, k, established_frame)
 

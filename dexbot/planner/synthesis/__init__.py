@@ -20,6 +20,7 @@ solver as C, cached on disk), `synthesizer` (`HandSynthesizer`, `SynthesizerCach
 
 from dexbot.planner.friction import tangent_frame_cs as contact_frame_cs
 from dexbot.planner.synthesis.frame_data import (
+    BaseInput,
     ContactInput,
     ContactSlot,
     FrameInput,
@@ -31,7 +32,7 @@ from dexbot.planner.synthesis.options import NLPSolver, SynthesisOptions
 from dexbot.planner.synthesis.synthesizer import HandSynthesizer, SynthesizerCache
 
 __all__ = [
-    "ContactInput", "ContactSlot", "FrameInput", "FrameResult", "HandSynthesizer", "NLPSolver",
-    "SlipMode", "SynthesisOptions", "SynthesizerCache", "contact_frame_cs",
+    "BaseInput", "ContactInput", "ContactSlot", "FrameInput", "FrameResult", "HandSynthesizer",
+    "NLPSolver", "SlipMode", "SynthesisOptions", "SynthesizerCache", "contact_frame_cs",
     "shared_finger_contacts",
 ]

@@ -234,7 +234,8 @@ class BackgroundCompile:
 
 
 def compile_in_background(hands: Sequence[Hand], n_objects: int, slots: Sequence[Any],
-                          o: SynthesisOptions, compiler: str, key: str) -> BackgroundCompile:
+                          o: SynthesisOptions, compiler: str, key: str,
+                          bases: Sequence[str] | None = None) -> BackgroundCompile:
     """Start a detached worker that rebuilds the NLP of `slots` exactly as this process did
     (same hands, structure and options, so the same code) and compiles it into the cache entry
     `key`; none is started when another process is compiling that key already."""
@@ -244,6 +245,7 @@ def compile_in_background(hands: Sequence[Hand], n_objects: int, slots: Sequence
         return BackgroundCompile(key, None)
     spec = {"key": key, "compiler": compiler, "hands": [str(h.folder) for h in hands],
             "n_objects": n_objects, "slots": list(slots),
+            "bases": list(bases) if bases is not None else None,
             "options": {"solver": o.solver_name, "regularization": o.regularization,
                         "tol": o.tol, "max_iter": o.max_iter, "convexify": o.convexify}}
     fd, tmp = tempfile.mkstemp(prefix=f"{key}.", suffix=SPEC_SUFFIX, dir=folder)
@@ -269,7 +271,8 @@ def run_worker(spec_path: str) -> int:
             spec = pickle.load(f)  # written by this user's own planner, in its own cache
         o = SynthesisOptions(**spec["options"], jit=True)
         hands = [Hand.load(Path(folder)) for folder in spec["hands"]]
-        nlp = build_nlp(hands, spec["n_objects"], spec["slots"], o.regularization)
+        nlp = build_nlp(hands, spec["n_objects"], spec["slots"], o.regularization,
+                        spec.get("bases"))
         key = cache_key(nlp.problem, o, spec["compiler"])
         if key != spec["key"]:
             print(f"dexbot compile worker: the rebuilt NLP has key {key}, expected "

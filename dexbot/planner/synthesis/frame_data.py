@@ -86,6 +86,31 @@ class ContactInput:
 
 
 @dataclass
+class BaseInput:
+    """One moving hand base's numbers for one frame (world frame).
+
+    Attributes:
+        twist: prescribed: v_b = (ṗ [m/s], ω [rad/s]) at t.
+        rate: prescribed: a_b = (p̈ [m/s²], ω̇ [rad/s²]) at t.
+        prev, prev2: planned: the base position at t−1 and t−2 [m].
+        lower, upper: planned: bounds on the base position [m].
+        max_speed_m_s, max_acceleration_m_s2: planned: bounds per component of its backward
+            differences (b − b¹)/Δt and (b − 2b¹ + b²)/Δt².
+        weight: planned: w_b of its step's cost.
+    """
+
+    twist: Vec = field(default_factory=lambda: np.zeros(6))
+    rate: Vec = field(default_factory=lambda: np.zeros(6))
+    prev: Vec = field(default_factory=lambda: np.zeros(3))
+    prev2: Vec = field(default_factory=lambda: np.zeros(3))
+    lower: Vec = field(default_factory=lambda: np.full(3, -np.inf))
+    upper: Vec = field(default_factory=lambda: np.full(3, np.inf))
+    max_speed_m_s: float = np.inf
+    max_acceleration_m_s2: float = np.inf
+    weight: float = 0.0
+
+
+@dataclass
 class FrameInput:
     """The numbers of one frame (hands concatenated in joint vectors, in problem order).
 
@@ -99,6 +124,7 @@ class FrameInput:
         w_u, w_q: objective weights (1, 0 = Eq. 8; 0, 1 = the ablation).
         line_wrench: per object, the wrench [force N, torque about the centre N·m] (world)
             its hand contacts must supply in the next force window, or None (`rows.line`).
+        bases: per hand, its moving base's numbers (None for a fixed base; None: all fixed).
     """
 
     dt: float
@@ -112,6 +138,7 @@ class FrameInput:
     w_u: float = 1.0
     w_q: float = 0.0
     line_wrench: Sequence[Vec | None] | None = None
+    bases: Sequence[BaseInput | None] | None = None
 
 
 @dataclass
@@ -126,6 +153,7 @@ class FrameResult:
         max_residual: largest scaled constraint violation (mm, τ̄ units).
         residuals: largest violation by constraint group, SI units.
         x_h: (m, 3) world positions E(q)h [m].
+        base: hand -> its planned base position [m] (planned wrists only).
     """
 
     q: Vec
@@ -139,3 +167,4 @@ class FrameResult:
     max_residual: float
     residuals: dict[str, float]
     x_h: Vec = field(default_factory=lambda: np.zeros((0, 3)))
+    base: dict[int, Vec] = field(default_factory=dict)

@@ -10,7 +10,13 @@ from numpy.typing import NDArray
 
 from dexbot.errors import PlanningError
 from dexbot.planner.friction import tangent_frame
-from dexbot.planner.synthesis.frame_data import ContactInput, ContactSlot, FrameInput, SlipMode
+from dexbot.planner.synthesis.frame_data import (
+    BaseInput,
+    ContactInput,
+    ContactSlot,
+    FrameInput,
+    SlipMode,
+)
 from dexbot.planner.synthesis.nlp import SynthesisNLP
 from dexbot.planner.synthesis.rows import LENGTH_SCALE_M, REG_LENGTH_M
 
@@ -58,7 +64,43 @@ def parameters(nlp: SynthesisNLP, slots: Sequence[ContactSlot], fr: FrameInput) 
             c.p_offset])
     for j in nlp.pairs:
         P[s[f"wline{j}"]] = line_wrench(fr, j)
+    for k, mode in enumerate(nlp.bases):
+        if mode == "fixed":
+            continue
+        b = _base(fr, k)
+        if mode == "prescribed":
+            P[s[f"vb{k}"]] = b.twist
+            P[s[f"ab{k}"]] = b.rate
+        else:
+            P[s[f"b1_{k}"]] = b.prev
+            P[s[f"b2_{k}"]] = b.prev2
+            P[s[f"wb{k}"]] = b.weight
     return P
+
+
+def _base(fr: FrameInput, k: int) -> BaseInput:
+    b = None if fr.bases is None or k >= len(fr.bases) else fr.bases[k]
+    if b is None:
+        raise PlanningError(f"hand {k}: its base moves, but the frame gives no base input")
+    return b
+
+
+def base_bounds(b: BaseInput, dt: float) -> tuple[Vec, Vec]:
+    """A planned base position's bounds: its range, |b − b¹| ≤ v̄Δt and
+    |b − 2b¹ + b²| ≤ āΔt² per component (empty when the range cannot be kept: the acceleration
+    bound wins, the base brakes as hard as it may)."""
+    prev, prev2 = np.asarray(b.prev, float), np.asarray(b.prev2, float)
+    coast = 2 * prev - prev2
+    acc = b.max_acceleration_m_s2 * dt * dt
+    lo = np.maximum.reduce([np.asarray(b.lower, float), prev - b.max_speed_m_s * dt,
+                            coast - acc])
+    hi = np.minimum.reduce([np.asarray(b.upper, float), prev + b.max_speed_m_s * dt,
+                            coast + acc])
+    bad = lo > hi
+    if np.any(bad):
+        near = np.clip(np.clip(coast, b.lower, b.upper), coast - acc, coast + acc)
+        lo[bad] = hi[bad] = near[bad]
+    return lo, hi
 
 
 def joint_bounds(nlp: SynthesisNLP, fr: FrameInput) -> tuple[Vec, Vec]:
@@ -78,6 +120,8 @@ def joint_bounds(nlp: SynthesisNLP, fr: FrameInput) -> tuple[Vec, Vec]:
         )
     lbx[L.u] = -nlp.tau
     ubx[L.u] = nlp.tau
+    for k, sl in L.b.items():
+        lbx[sl], ubx[sl] = base_bounds(_base(fr, k), fr.dt)
     return lbx, ubx
 
 
@@ -133,4 +177,8 @@ def initial_guess(nlp: SynthesisNLP, fr: FrameInput) -> Vec:
     for i, c in enumerate(fr.contacts):
         x0[L.h[i]] = c.h_prev
         x0[L.p[i]] = c.p_prev
+    for k, sl in L.b.items():
+        b = _base(fr, k)
+        lo, hi = base_bounds(b, fr.dt)
+        x0[sl] = np.clip(2 * np.asarray(b.prev, float) - np.asarray(b.prev2, float), lo, hi)
     return x0

@@ -1,6 +1,12 @@
 """The per-frame NLP of one contact structure, stacked from the rows of `rows`.
 
-    x = (q, u, h_1 … h_m, p_1 … p_m, s)     (s: the elastic Eq. 7 slacks, if any)
+    x = (q, u, h_1 … h_m, p_1 … p_m, s, b)  (s: the elastic Eq. 7 slacks, if any; b: the
+                                             base position of each hand with a planned wrist)
+
+A hand's base is "fixed" (its pose H a parameter), "prescribed" (H, its twist v_b and its rate
+a_b parameters: Eq. 5 on a moving base) or "planned" (its position b a variable, its rotation
+that of the parameter H; v_b and a_b backward differences of b, bounded through the variable
+bounds; the objective prices its steps).
 
 Every frame number is a parameter (`frame_numbers.parameters`); a contact's state (stick,
 slide, approaching, free) is selected through the constraint bounds, so one solver serves
@@ -62,7 +68,8 @@ class NLPLayout:
 
     Attributes:
         n, m: joints (all hands) and contacts; n_objects: objects.
-        q, u, h, p: variable slices; s: contact -> its elastic Eq. 7 slack.
+        q, u, h, p: variable slices; s: contact -> its elastic Eq. 7 slack; b: hand -> its
+            planned base position.
         par: parameter block -> slice.
         contact_rows: per contact, row family -> slice of g.
         line_rows: object -> slice of its line row.
@@ -81,6 +88,7 @@ class NLPLayout:
     line_rows: dict[int, slice]
     groups: dict[str, list[slice]]
     s: dict[int, slice] = field(default_factory=dict)
+    b: dict[int, slice] = field(default_factory=dict)
     n_x: int = 0
     n_p: int = 0
     n_g: int = 0
@@ -97,6 +105,7 @@ class SynthesisNLP:
         pairs: object -> the two contacts of its line row.
         points: (x, p) -> world positions E(q)h of the contact points.
         tau, lo_q, hi_q, vmax: torque caps [N·m], joint limits [rad], speed limits [rad/s].
+        bases: each hand's base mode.
     """
 
     problem: dict[str, Any]
@@ -109,6 +118,7 @@ class SynthesisNLP:
     lo_q: Vec
     hi_q: Vec
     vmax: Vec
+    bases: tuple[str, ...] = ()
 
 
 def _check(hands: Sequence[Hand], n_objects: int, slots: Sequence[ContactSlot]) -> None:
@@ -121,10 +131,18 @@ def _check(hands: Sequence[Hand], n_objects: int, slots: Sequence[ContactSlot]) 
                                 f"problem has {n_objects} object(s)")
 
 
+BASE_MODES = ("fixed", "prescribed", "planned")
+
+
 def build_nlp(hands: Sequence[Hand], n_objects: int, slots: Sequence[ContactSlot],
-              regularization: float) -> SynthesisNLP:
-    """The NLP of `slots` on `hands` and `n_objects` objects (see the module docstring)."""
+              regularization: float, bases: Sequence[str] | None = None) -> SynthesisNLP:
+    """The NLP of `slots` on `hands` and `n_objects` objects, each hand's base as `bases` says
+    (default all "fixed"; see the module docstring)."""
     _check(hands, n_objects, slots)
+    bases = tuple(bases) if bases is not None else ("fixed",) * len(hands)
+    if len(bases) != len(hands) or any(b not in BASE_MODES for b in bases):
+        raise PlanningError(f"bases: expected one of {BASE_MODES} per hand ({len(hands)}), "
+                            f"found {list(bases)}")
     dims = [h.n_joints for h in hands]
     offs = np.concatenate([[0], np.cumsum(dims)]).astype(int)
     n = int(offs[-1])
@@ -139,7 +157,8 @@ def build_nlp(hands: Sequence[Hand], n_objects: int, slots: Sequence[ContactSlot
     ps = [cs.SX.sym(f"p{i}", 3) for i in range(m)]
     elastic = shared_finger_contacts(hands, slots)
     ss = {i: cs.SX.sym(f"s{i}", 2) for i in elastic}
-    x = cs.vertcat(q, u, *hs, *ps, *ss.values())
+    bs = {k: cs.SX.sym(f"b{k}", 3) for k, mode in enumerate(bases) if mode == "planned"}
+    x = cs.vertcat(q, u, *hs, *ps, *ss.values(), *bs.values())
 
     P = Parameters()
     q1 = P.add("q1", n)
@@ -158,6 +177,20 @@ def build_nlp(hands: Sequence[Hand], n_objects: int, slots: Sequence[ContactSlot
         if len(on) == 2:
             pairs[j] = (on[0], on[1])
     wline = {j: P.add(f"wline{j}", 6) for j in pairs}
+    base_motion: dict[int, tuple[cs.SX, cs.SX]] = {}
+    base_steps: list[tuple[cs.SX, cs.SX]] = []
+    for k, mode in enumerate(bases):
+        if mode == "prescribed":
+            base_motion[k] = (P.add(f"vb{k}", 6), P.add(f"ab{k}", 6))
+        elif mode == "planned":
+            b1, b2, w_b = P.add(f"b1_{k}", 3), P.add(f"b2_{k}", 3), P.add(f"wb{k}", 1)
+            Hk = cs.SX(H[k])
+            Hk[:3, 3] = bs[k]
+            H[k] = Hk
+            zero = cs.SX.zeros(3)
+            base_motion[k] = (cs.vertcat((bs[k] - b1) / dt, zero),
+                              cs.vertcat((bs[k] - 2 * b1 + b2) / (dt * dt), zero))
+            base_steps.append((bs[k] - b1, w_b))
 
     G = _Stack()
     qd = (q - q1) / dt
@@ -188,8 +221,8 @@ def build_nlp(hands: Sequence[Hand], n_objects: int, slots: Sequence[ContactSlot
     for k, hand in enumerate(hands):
         sl = slice(offs[k], offs[k + 1])
         G.add(rows.dynamics(hand.kinematics, H[k], q[sl], qd[sl], qdd[sl], u[sl],
-                            contact_torque[k], tau[sl]))
-    f = rows.objective(u, ubar, tau, q - q1, w_u, w_q, regularization, terms)
+                            contact_torque[k], tau[sl], base_motion.get(k)))
+    f = rows.objective(u, ubar, tau, q - q1, w_u, w_q, regularization, terms, base_steps)
 
     par = P.vector()
     layout = NLPLayout(
@@ -199,6 +232,8 @@ def build_nlp(hands: Sequence[Hand], n_objects: int, slots: Sequence[ContactSlot
         par=P.slices, contact_rows=contact_rows, line_rows=line_rows, groups=G.groups,
         s={i: slice(2 * n + 6 * m + 2 * k, 2 * n + 6 * m + 2 * k + 2)
            for k, i in enumerate(ss)},
+        b={k: slice(2 * n + 6 * m + 2 * len(ss) + 3 * j, 2 * n + 6 * m + 2 * len(ss) + 3 * j + 3)
+           for j, k in enumerate(bs)},
         n_x=int(x.numel()), n_p=P.size, n_g=G.size,
     )
     points = cs.Function("hand_points", [x, par],
@@ -209,7 +244,7 @@ def build_nlp(hands: Sequence[Hand], n_objects: int, slots: Sequence[ContactSlot
         layout=layout,
         g_lo=np.concatenate(G.lo) if G.lo else np.zeros(0),
         g_hi=np.concatenate(G.hi) if G.hi else np.zeros(0),
-        pairs=pairs, points=points, tau=tau,
+        pairs=pairs, points=points, tau=tau, bases=bases,
         lo_q=np.concatenate([h.limits.lower_rad for h in hands]),
         hi_q=np.concatenate([h.limits.upper_rad for h in hands]),
         vmax=np.concatenate([h.limits.velocity_rad_s for h in hands]),

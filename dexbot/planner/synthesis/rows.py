@@ -37,10 +37,17 @@ class Rows(NamedTuple):
 
 
 def dynamics(kin, H: cs.SX, q: cs.SX, qd: cs.SX, qdd: cs.SX, u: cs.SX, contact_torque: cs.SX,
-             tau: Vec) -> Rows:
+             tau: Vec, base_motion: tuple[cs.SX, cs.SX] | None = None) -> Rows:
     """Eq. 5, one row per joint of one hand, divided by the torque caps τ̄ [N·m]:
-    M(q)q̈ + C(q, q̇)q̇ + G(q) + Σ J_iᵀ f_i − u = 0 (f_i on the object, −f_i on the hand)."""
-    resid = cs.mtimes(kin.mass_matrix(H, q), qdd) + kin.bias(H, q, qd) + contact_torque - u
+    M(q)q̈ + C(q, q̇)q̇ + G(q) + Σ J_iᵀ f_i − u = 0 (f_i on the object, −f_i on the hand).
+    On a moving base (`base_motion` = its twist v_b and rate a_b, world, `HandKinematics`):
+    M_jj q̈ + M_jb a_b + h_j(q, v_b, q̇) + Σ J_iᵀ f_i − u = 0, the fictitious forces included."""
+    if base_motion is None:
+        bias = kin.bias(H, q, qd)
+    else:
+        vb, ab = base_motion
+        bias = cs.mtimes(kin.base_coupling(H, q), ab) + kin.moving_base_bias(H, q, vb, qd)
+    resid = cs.mtimes(kin.mass_matrix(H, q), qdd) + bias + contact_torque - u
     return Rows("eq5", resid / tau)
 
 
@@ -119,11 +126,19 @@ def line(a: ContactTerms, b: ContactTerms, o: cs.SX, wrench: cs.SX) -> Rows:
     return Rows("line", moment / LENGTH_SCALE_M, -np.inf, np.inf)
 
 
+BASE_LENGTH_M = 1e-2
+"""Length that normalises a planned wrist's motion in the objective [m]."""
+
+
 def objective(u: cs.SX, ubar: cs.SX, tau: Vec, dq: cs.SX, w_u: cs.SX, w_q: cs.SX, eps: float,
-              contacts: list[ContactTerms]) -> cs.SX:
+              contacts: list[ContactTerms],
+              base_steps: list[tuple[cs.SX, cs.SX]] | None = None) -> cs.SX:
     """Eq. 8, dimensionless: w_u Σ((u − ū)/τ̄)² + w_q Σ(q − q¹)² + ε·(proximal term on q, h, p)
-    + ELASTIC_WEIGHT·Σ‖s‖² on the elastic slacks."""
+    + ELASTIC_WEIGHT·Σ‖s‖² on the elastic slacks; per planned wrist (its step Δp over the
+    frame and its weight w_b) + w_b ‖Δp/1 cm‖²."""
     obj = w_u * cs.sumsqr((u - ubar) / tau) + w_q * cs.sumsqr(dq)
+    for step, w_b in base_steps or ():
+        obj = obj + w_b * cs.sumsqr(step / BASE_LENGTH_M)
     reg = cs.sumsqr(dq)
     for c in contacts:
         reg += (cs.sumsqr(c.h - c.par.hprev) + cs.sumsqr(c.p - c.par.pprev)) / (

@@ -48,6 +48,7 @@ class HandSynthesizer:
         slots: the contacts' structure.
         options: solver settings.
         notify: called with a line of progress (compiling) or a note (no C compiler).
+        bases: each hand's base mode ("fixed", "prescribed", "planned"; default all fixed).
 
     Attributes:
         compiled: the solver's functions run as generated C (else on the SX machine).
@@ -57,14 +58,16 @@ class HandSynthesizer:
     """
 
     def __init__(self, hands: Sequence[Hand], n_objects: int, slots: Sequence[ContactSlot],
-                 options: SynthesisOptions | None = None, notify: Notify | None = None):
+                 options: SynthesisOptions | None = None, notify: Notify | None = None,
+                 bases: Sequence[str] | None = None):
         self.hands = list(hands)
+        self.bases = tuple(bases) if bases is not None else ("fixed",) * len(self.hands)
         self.n_objects = int(n_objects)
         self.slots = list(slots)
         self.options = options or SynthesisOptions()
         t0 = time.perf_counter()
         self.nlp = build_nlp(self.hands, self.n_objects, self.slots,
-                             self.options.regularization)
+                             self.options.regularization, self.bases)
         self.layout = self.nlp.layout
         self.compiled = self.compile_started = False
         self._pending: BackgroundCompile | None = None
@@ -75,7 +78,8 @@ class HandSynthesizer:
             cached = load_cached(key)
             if cached is None:
                 self._pending = compile_in_background(self.hands, self.n_objects,
-                                                      self.slots, self.options, compiler, key)
+                                                      self.slots, self.options, compiler, key,
+                                                      self.bases)
                 self.compile_started = self._pending.process is not None
                 if notify is not None:
                     notify(f"compiling the synthesis of a new contact structure in the "
@@ -206,6 +210,7 @@ class HandSynthesizer:
             max_residual=max_res,
             residuals=self._residuals(viol),
             x_h=self._points(x=x, p=P)["x_h"].reshape(-1, 3).copy(),
+            base={k: x[sl].copy() for k, sl in L.b.items()},
         )
 
 
@@ -222,12 +227,13 @@ class SynthesizerCache:
         self.notify = notify
 
     def get(self, hands: Sequence[Hand], n_objects: int, slots: Sequence[ContactSlot],
-            options: SynthesisOptions) -> HandSynthesizer:
+            options: SynthesisOptions, bases: Sequence[str] | None = None) -> HandSynthesizer:
+        bases = tuple(bases) if bases is not None else ("fixed",) * len(hands)
         key = (tuple(h.description_digest for h in hands), n_objects,
-               tuple(s.key for s in slots), options.key())
+               tuple(s.key for s in slots), options.key(), bases)
         syn = self._cache.get(key)
         if syn is None:
-            syn = HandSynthesizer(hands, n_objects, slots, options, self.notify)
+            syn = HandSynthesizer(hands, n_objects, slots, options, self.notify, bases)
             self._cache[key] = syn
             self.build_time_s += syn.build_time_s
         return syn

@@ -1,0 +1,88 @@
+"""The hand base's pose at every frame of a plan: fixed, prescribed by the task's wrist
+keyframes, or planned frame by frame by the synthesis (Liu 2009's arm DOFs, §1, §6).
+
+A prescribed base enters each frame's synthesis as its pose, twist and twist rate (exact, from
+the task's C² interpolation); a planned base as its last two positions and its bounds, the
+synthesis choosing its position (`dexbot.planner.synthesis.nlp`). Until a planned frame is
+solved, the later frames hold the last solved position (what the force planner's torque rows
+and §4.3's candidate points use at the start of frame k)."""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.spatial.transform import Rotation
+
+from dexbot.planner.synthesis import BaseInput
+from dexbot.task.model import Task
+
+Vec = NDArray[np.float64]
+
+
+class WristTrack:
+    """The base poses of one plan's frames (see the module docstring).
+
+    Attributes:
+        mode: "fixed", "prescribed" or "planned" (the synthesis's base mode).
+        poses: (F, 4, 4) world poses of the base, one per frame.
+    """
+
+    def __init__(self, task: Task, n_frames: int):
+        wrist = task.hand.wrist
+        self.task = task
+        self.mode = "fixed" if wrist is None else wrist.mode
+        self.n_frames = int(n_frames)
+        if self.mode == "fixed":
+            H = np.asarray(task.base_matrix(), float)
+            self.poses = np.repeat(H[None], self.n_frames, axis=0)
+            self.states = None
+            return
+        self.states = task.base_states(range(self.n_frames))
+        poses = np.zeros((self.n_frames, 4, 4))
+        poses[:, :3, :3] = self.states.rotation
+        poses[:, :3, 3] = self.states.position_m
+        poses[:, 3, 3] = 1.0
+        self.poses = poses
+        self._p0 = self.states.position_m[0].copy()
+
+    @property
+    def moving(self) -> bool:
+        return self.mode != "fixed"
+
+    def pose(self, k: int) -> Vec:
+        """The base's 4×4 world pose at frame k (the last frame's after the end)."""
+        return self.poses[min(max(k, 0), self.n_frames - 1)]
+
+    def input(self, k: int) -> BaseInput | None:
+        """Frame k's base numbers for the synthesis (None for a fixed base)."""
+        if self.mode == "fixed":
+            return None
+        assert self.states is not None
+        if self.mode == "prescribed":
+            s = self.states
+            return BaseInput(
+                twist=np.concatenate([s.velocity_m_s[k], s.angular_velocity_rad_s[k]]),
+                rate=np.concatenate([s.acceleration_m_s2[k], s.angular_acceleration_rad_s2[k]]))
+        wrist = self.task.hand.wrist
+        assert wrist is not None
+        return BaseInput(
+            prev=self.pose(k - 1)[:3, 3].copy(), prev2=self.pose(k - 2)[:3, 3].copy(),
+            lower=self._p0 + np.asarray(wrist.position_lower_m, float),
+            upper=self._p0 + np.asarray(wrist.position_upper_m, float),
+            max_speed_m_s=float(wrist.max_speed_m_s),
+            max_acceleration_m_s2=float(wrist.max_acceleration_m_s2),
+            weight=float(wrist.weight))
+
+    def record(self, k: int, position: Vec) -> None:
+        """A planned base's solved position at frame k [m] (held by the later frames until
+        they are solved)."""
+        self.poses[k:, :3, 3] = np.asarray(position, float)
+
+    def positions(self) -> Vec:
+        """(F, 3) the base's world positions [m]."""
+        return self.poses[:, :3, 3].copy()
+
+    def quaternions(self) -> Vec:
+        """(F, 4) the base's world orientations (w, x, y, z)."""
+        xyzw = Rotation.from_matrix(self.poses[:, :3, :3]).as_quat()
+        return np.ascontiguousarray(xyzw[:, [3, 0, 1, 2]])
