@@ -3,6 +3,9 @@
 Arrays (frame-major, joints in the hand's joint order = servo order):
     t [s] (F,), q [rad] (F,n), qd [rad/s] (F,n), u [N·m] (F,n),
     object_pos [m] (F,3), object_quat (w, x, y, z) (F,4),
+    wrist_pos [m] (F,3), wrist_quat (w, x, y, z) (F,4): the hand base's (the URDF root link's)
+    world pose per frame, for the arm's controller (constant for a fixed base; optional: a file
+    without them has the task's fixed base),
     joint_names (n,) str, servo_ids (n,) int,
     goal_position [ticks] (F,n) int, goal_current [servo current units] (F,n) int,
     limit_lower_rad, limit_upper_rad, limit_velocity_rad_s, limit_torque_Nm,
@@ -102,6 +105,16 @@ class Trajectory:
     object_quat: NDArray[np.float64]
     contacts: ContactRecords
     header: dict[str, Any]
+    wrist_pos: NDArray[np.float64] | None = None
+    wrist_quat: NDArray[np.float64] | None = None
+
+    @property
+    def moving_base(self) -> bool:
+        """The hand base moves during the plan (a prescribed or planned wrist)."""
+        if self.wrist_pos is None or self.wrist_quat is None:
+            return False
+        return bool(np.ptp(self.wrist_pos, axis=0).max(initial=0.0) > 0
+                    or np.ptp(self.wrist_quat, axis=0).max(initial=0.0) > 0)
 
     @property
     def n_frames(self) -> int:
@@ -123,6 +136,8 @@ class Trajectory:
         object_quat: NDArray[np.float64] | None = None,
         contacts: ContactRecords | None = None,
         header: dict[str, Any] | None = None,
+        wrist_pos: NDArray[np.float64] | None = None,
+        wrist_quat: NDArray[np.float64] | None = None,
     ) -> Trajectory:
         """Build a trajectory for `hand` (a `dexbot.robot.Hand`), computing the servo goals.
 
@@ -173,6 +188,8 @@ class Trajectory:
                 "hand_files": hand_file_digests(hand),
                 **(header or {}),
             },
+            wrist_pos=None if wrist_pos is None else np.asarray(wrist_pos, float),
+            wrist_quat=None if wrist_quat is None else np.asarray(wrist_quat, float),
         )
         traj.check_structure()
         return traj
@@ -191,12 +208,17 @@ class Trajectory:
                 raise TrajectoryError(
                     f"{source}: '{name}' expected shape ({F}, {n}), found {arr.shape}"
                 )
-        for name, shape in (("object_pos", (F, 3)), ("object_quat", (F, 4))):
+        wrist = [k for k in ("wrist_pos", "wrist_quat") if getattr(self, k) is not None]
+        if len(wrist) == 1:
+            raise TrajectoryError(f"{source}: '{wrist[0]}' without its companion; expected both "
+                                  "wrist_pos and wrist_quat or neither")
+        for name, shape in (("object_pos", (F, 3)), ("object_quat", (F, 4)),
+                            *((k, (F, 3 if k == "wrist_pos" else 4)) for k in wrist)):
             if getattr(self, name).shape != shape:
                 raise TrajectoryError(
                     f"{source}: '{name}' expected shape {shape}, found {getattr(self, name).shape}"
                 )
-        for name in ("t", *_FRAME_ARRAYS, "object_pos", "object_quat"):
+        for name in ("t", *_FRAME_ARRAYS, "object_pos", "object_quat", *wrist):
             arr = getattr(self, name)
             bad = np.argwhere(~np.isfinite(arr))
             if bad.size:
@@ -218,6 +240,12 @@ class Trajectory:
         for key in _LIMIT_KEYS:
             if key not in self.limits or np.asarray(self.limits[key]).shape != (n,):
                 raise TrajectoryError(f"{source}: limit array {key!r} of shape ({n},) missing")
+        if self.wrist_quat is not None:
+            norm = np.linalg.norm(self.wrist_quat, axis=1)
+            if np.any(np.abs(norm - 1.0) > 1e-6):
+                k = int(np.argmax(np.abs(norm - 1.0)))
+                raise TrajectoryError(f"{source}: 'wrist_quat' at frame {k} has norm "
+                                      f"{norm[k]:.6g}; expected unit quaternions (w, x, y, z)")
 
     # -- file I/O ---------------------------------------------------------------------------
     def save(self, path: str | Path) -> Path:
@@ -234,6 +262,8 @@ class Trajectory:
             "u": self.u,
             "object_pos": self.object_pos,
             "object_quat": self.object_quat,
+            **({"wrist_pos": self.wrist_pos, "wrist_quat": self.wrist_quat}
+               if self.wrist_pos is not None and self.wrist_quat is not None else {}),
             "joint_names": np.array(self.joint_names),
             "servo_ids": np.array(self.servo_ids, dtype=np.int64),
             "goal_position": self.goal_position,
@@ -316,6 +346,8 @@ class Trajectory:
                 state=arrays.get("contact_state", np.zeros(0, "<U16")),
             ),
             header=header,
+            wrist_pos=arrays["wrist_pos"].astype(float) if "wrist_pos" in arrays else None,
+            wrist_quat=arrays["wrist_quat"].astype(float) if "wrist_quat" in arrays else None,
         )
         _check_duration(path, traj.t)
         if check:
@@ -355,6 +387,8 @@ _ARRAY_SPECS: dict[str, tuple[str, str, str]] = {
     **{k: (_REAL, "n", "per-joint limits") for k in _LIMIT_KEYS},
     "object_pos": (_REAL, "F,3", "object positions [m]"),
     "object_quat": (_REAL, "F,4", "object orientations (w, x, y, z)"),
+    "wrist_pos": (_REAL, "F,3", "hand base positions [m]"),
+    "wrist_quat": (_REAL, "F,4", "hand base orientations (w, x, y, z)"),
     "contact_frame": (_INT, "K", "contact frame indices"),
     "contact_id": (_INT, "K", "contact IDs"),
     "contact_link": (_TEXT, "K", "contact link names"),

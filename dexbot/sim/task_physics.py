@@ -15,6 +15,15 @@ hand's grasp forces are established during playback's ramp-in, so the object is 
 that already holds it, as a person would), then applies the task's external wrenches at plan
 time τ = t_plan + (sim time − release time). It measures the object's pose (for a deformable
 object the centre between its halves), its spring length, and the hand's contacts on it.
+
+A moving wrist (`TaskPhysics.for_task(..., moving_base=True)`): the hand's root is on a free joint
+(`build_scene(base_free=True)`, an armature on its dofs: an arm's inertia) and
+`BaseDriver(physics, sim, monitor, t, wrist_pos, wrist_quat)` drives it along the plan's base
+poses over plan time τ: the poses interpolated C² (as the task's keyframes), then per physics step
+a force on the base's six dofs that realises the planned acceleration, with feedback on the pose
+and velocity error (bandwidth `BASE_BANDWIDTH_HZ`) and MuJoCo's bias forces compensated. The
+fingers feel the base's real acceleration (it is a dynamic body, not a teleported one); the base
+holds the plan's first pose until the release and its last after the end.
 """
 
 from __future__ import annotations
@@ -30,7 +39,7 @@ from numpy.typing import NDArray
 
 from dexbot.errors import ConfigError
 from dexbot.robot import Hand
-from dexbot.sim.scene import SceneObject, SceneSpring
+from dexbot.sim.scene import BASE_JOINT, SceneObject, SceneSpring
 
 FloatArray = NDArray[np.float64]
 
@@ -50,7 +59,8 @@ class TaskPhysics:
     initial_q: FloatArray  # the grasp [rad], the hand's joint order
 
     @classmethod
-    def for_task(cls, task: Any, hand: Hand) -> TaskPhysics:
+    def for_task(cls, task: Any, hand: Hand, moving_base: bool = False) -> TaskPhysics:
+        """The task's scene; `moving_base`: the hand's root on a free joint for `BaseDriver`."""
         from dexbot.sim.task_scene import scene_options, to_scene_object
 
         task.check_hand(hand)
@@ -70,6 +80,8 @@ class TaskPhysics:
         table = table_friction(task)
         if table is not None:
             options["table_friction"] = table
+        if moving_base:
+            options["base_free"] = True
         return cls(
             task=task,
             hand=hand,
@@ -300,6 +312,96 @@ class ObjectMonitor:
         """World position [m] and rotation matrix of a hand link."""
         body = self.sim.data.body(link)
         return body.xpos.copy(), body.xmat.reshape(3, 3).copy()
+
+
+BASE_BANDWIDTH_HZ = 15.0
+"""Natural frequency of the base's pose feedback [Hz] (critically damped)."""
+
+
+class BaseDriver:
+    """Drives a free hand base along planned world poses over plan time (module docstring).
+
+    Args:
+        physics, sim, monitor: the task's physics, its running simulation and object monitor
+            (whose release starts plan time).
+        t: the plan's frame times [s]; pos (F, 3) [m], quat (F, 4) (w, x, y, z): the base's
+            world poses at them.
+
+    Attributes:
+        max_pos_err_m, max_rot_err_rad: the largest base pose error since the release.
+    """
+
+    def __init__(self, physics: TaskPhysics, sim: Any, monitor: ObjectMonitor, t: FloatArray,
+                 pos: FloatArray, quat: FloatArray) -> None:
+        from dexbot.task.motion import Keyframe, ObjectTrajectory
+
+        m = sim.model
+        try:
+            joint = m.joint(BASE_JOINT)
+        except KeyError:
+            raise ConfigError(f"the scene's hand base has no free joint {BASE_JOINT!r}; build "
+                              "it with TaskPhysics.for_task(..., moving_base=True)") from None
+        self.sim = sim
+        self.monitor = monitor
+        self._q = int(joint.qposadr[0])
+        self._v = int(joint.dofadr[0])
+        t = np.asarray(t, dtype=float)
+        keys = [Keyframe(float(t[i]), tuple(pos[i]), tuple(quat[i]))  # type: ignore[arg-type]
+                for i in range(len(t))]
+        traj = ObjectTrajectory(keys, "rest")
+        # the poses on the physics grid of plan time: τ = t0 + i·Δt
+        self._t0 = float(t[0])
+        self._dt = float(sim.timestep)
+        grid = self._t0 + self._dt * np.arange(round((t[-1] - t[0]) / self._dt) + 2)
+        st = traj.states(grid)
+        self._pos = st.position_m
+        self._vel = st.velocity_m_s
+        self._acc = st.acceleration_m_s2
+        self._quat = np.array([_mat_quat(R) for R in st.rotation])
+        self._omega = st.angular_velocity_rad_s
+        self._alpha = st.angular_acceleration_rad_s2
+        w = 2 * np.pi * BASE_BANDWIDTH_HZ
+        self._kp, self._kv = w * w, 2 * w
+        self._mass = np.asarray(m.dof_armature[self._v:self._v + 6], float)
+        self.max_pos_err_m = 0.0
+        self.max_rot_err_rad = 0.0
+        d = sim.data
+        d.qpos[self._q:self._q + 3] = self._pos[0]
+        d.qpos[self._q + 3:self._q + 7] = self._quat[0]
+        d.qvel[self._v:self._v + 6] = 0.0
+        mujoco.mj_forward(m, d)
+        self._err = np.zeros(3)
+        self._drive()
+        sim.after_step.insert(0, self._drive)
+
+    def _index(self) -> int:
+        if not self.monitor.released:
+            return 0
+        i = round((self.monitor.plan_time() - self._t0) / self._dt)
+        return min(max(i, 0), len(self._pos) - 1)
+
+    def _drive(self) -> None:
+        d = self.sim.data
+        i = self._index()
+        q, v = self._q, self._v
+        p = d.qpos[q:q + 3]
+        quat = d.qpos[q + 3:q + 7]
+        R = _quat_matrix(quat)
+        mujoco.mju_subQuat(self._err, self._quat[i], quat)  # body frame: quat·exp(err) = goal
+        e_pos = self._pos[i] - p
+        lin = self._acc[i] + self._kp * e_pos + self._kv * (self._vel[i] - d.qvel[v:v + 3])
+        rot = R.T @ self._alpha[i] + self._kp * self._err + self._kv * (
+            R.T @ self._omega[i] - d.qvel[v + 3:v + 6])
+        d.qfrc_applied[v:v + 6] = self._mass * np.concatenate([lin, rot]) + d.qfrc_bias[v:v + 6]
+        if self.monitor.released:
+            self.max_pos_err_m = max(self.max_pos_err_m, float(np.linalg.norm(e_pos)))
+            self.max_rot_err_rad = max(self.max_rot_err_rad, float(np.linalg.norm(self._err)))
+
+
+def _mat_quat(R: FloatArray) -> FloatArray:
+    out = np.zeros(4)
+    mujoco.mju_mat2Quat(out, np.asarray(R, dtype=float).ravel())
+    return out
 
 
 def _descends(m: mujoco.MjModel, body: int, root: int) -> bool:

@@ -127,6 +127,8 @@ class ValidationResult:
     plan_end_s: float
     wall_s: float
     clipped_Nm: float = 0.0  # the largest torque clip_to_caps removed [N·m]
+    base_pos_err_m: float | None = None  # moving wrist: largest base position error [m]
+    base_rot_err_rad: float | None = None  # moving wrist: largest base orientation error
     notes: list[str] = field(default_factory=list)  # how the run went, if not at once
 
     # -- summary numbers --------------------------------------------------------------------
@@ -232,6 +234,9 @@ class ValidationResult:
         if np.any(np.isfinite(self.spring_length_m)):
             err = np.abs(self.spring_length_m - self.spring_length_plan_m)
             out["max_spring_length_err_mm"] = 1e3 * float(np.nanmax(err))
+        if self.base_pos_err_m is not None and self.base_rot_err_rad is not None:
+            out["max_base_pos_err_mm"] = 1e3 * self.base_pos_err_m
+            out["max_base_rot_err_deg"] = math.degrees(self.base_rot_err_rad)
         return out
 
     def last_line(self) -> str:
@@ -269,6 +274,9 @@ class ValidationResult:
             ]
         if "max_spring_length_err_mm" in m:
             out.append(f"deformable length error: max {m['max_spring_length_err_mm']:.2f} mm")
+        if "max_base_pos_err_mm" in m:
+            out.append(f"hand base driven along the plan's wrist poses: error max "
+                       f"{m['max_base_pos_err_mm']:.3f} mm, {m['max_base_rot_err_deg']:.3f}°")
         slip = ", ".join(
             f"{cid} ({self.contact_link_by_id[cid]}) {1e3 * np.nanmax(v):.2f} mm"
             for cid, v in self.slip_m.items()

@@ -23,8 +23,10 @@ after it (the last frame held for `hold_s`; the object should stay at the last p
 What is measured at each cycle, against the task's object trajectory and the plan at the same
 τ: the object's pose, the read-back joint angles and currents, the goal currents sent, the hand's
 contacts on the object and their normal forces, the contact links' poses (for slip) and a
-deformable object's length. The summary numbers and the definitions of `dropped` and `slipped`
-are in `dexbot.validation.result`.
+deformable object's length; on a moving wrist (a plan with `wrist_pos`/`wrist_quat` that move)
+the hand base is driven along the plan's base poses (`dexbot.sim.task_physics.BaseDriver`) and
+its largest pose error is reported. The summary numbers and the definitions of `dropped` and
+`slipped` are in `dexbot.validation.result`.
 """
 
 from __future__ import annotations
@@ -56,7 +58,7 @@ from dexbot.errors import (
     TrajectoryError,
 )
 from dexbot.robot import Hand
-from dexbot.sim.task_physics import ObjectMonitor, TaskPhysics
+from dexbot.sim.task_physics import BaseDriver, ObjectMonitor, TaskPhysics
 from dexbot.task.loader import task_from_plan_header
 from dexbot.trajectory import Trajectory
 from dexbot.validation.plan_reference import PlanReference
@@ -132,6 +134,7 @@ class _Recorder:
     spring_length: list[float] = field(default_factory=list)
     plan_contacts: list[bool] = field(default_factory=list)
     last_cap: FloatArray | None = None
+    base: BaseDriver | None = None
 
     def sample(self, fb: Feedback) -> None:
         m = self.monitor
@@ -305,8 +308,11 @@ def validate(
     report = validate_trajectory(traj, hand, source=source)
     if not report.ok:
         raise TrajectoryRefusedError(report)
-    physics = TaskPhysics.for_task(task, hand)
+    physics = TaskPhysics.for_task(task, hand, moving_base=traj.moving_base)
     ref = PlanReference(traj, hand, task)
+    wrist = ((traj.t, traj.wrist_pos, traj.wrist_quat)
+             if traj.moving_base and traj.wrist_pos is not None and traj.wrist_quat is not None
+             else None)
     t, q, qd, u = align_to_hand(traj, hand)
     if not options.torque:
         u = np.zeros_like(u)
@@ -320,7 +326,7 @@ def validate(
     t_wall = time.perf_counter()
     notes: list[str] = []
     for attempt in range(1, CONNECT_ATTEMPTS + 1):
-        playback, recorder = _run(physics, options, ref, hand, t, q, qd, u)
+        playback, recorder = _run(physics, options, ref, hand, t, q, qd, u, wrist)
         failed_at_connect = (
             not recorder.tau
             and playback.reason == "fault"
@@ -342,6 +348,9 @@ def validate(
             "nothing was measured" + "".join(f"; {n}" for n in notes)
         ) from playback.error
     result = _result(source, task, options, hand, playback, recorder, ref, physics, t, wall)
+    if recorder.base is not None:
+        result.base_pos_err_m = recorder.base.max_pos_err_m
+        result.base_rot_err_rad = recorder.base.max_rot_err_rad
     result.clipped_Nm = clipped_Nm
     result.notes = notes
     return result
@@ -357,13 +366,17 @@ def _run(
     q: FloatArray,
     qd: FloatArray,
     u: FloatArray,
+    wrist: tuple[FloatArray, FloatArray, FloatArray] | None = None,
 ) -> tuple[PlaybackResult, _Recorder]:
-    """One playback of (t, q, qd, u) on a fresh simulated hand, recorded."""
+    """One playback of (t, q, qd, u) on a fresh simulated hand, recorded; `wrist`: the plan's
+    frame times and base poses (t, wrist_pos, wrist_quat) to drive a moving base along."""
     links = list(dict.fromkeys(ref.contact_links[c] for c in ref.contact_ids))
     mode = options.mode
     with _execution(physics, options) as ex:
         monitor = ObjectMonitor(physics, ex.sim)
         recorder = _Recorder(monitor=monitor, ref=ref, links=links)
+        if wrist is not None:
+            recorder.base = BaseDriver(physics, ex.sim, monitor, *wrist)
         model = TorqueModel.for_hand(hand, mode if mode is not None else _servo_mode(hand))
         config = PlaybackConfig(
             rate_hz=options.rate_hz,
