@@ -10,6 +10,12 @@ synthesis solved:
            contact, along the friction force for a sliding one [m]
     h on its link's surface, p on the object's surface [m]; forces inside the friction cone;
     q, q̇ and u within the hand's effective limits.
+
+A plan whose hand base moves (a prescribed or planned wrist: `wrist_pos`, `wrist_quat`) is
+checked on a free-floating copy of MuJoCo's hand model, its base placed at each frame's pose:
+Eq. 5 from MuJoCo's inverse dynamics (mj_inverse: the joints' rows of qfrc_inverse with the
+base's twist and its rate, the task's for a prescribed wrist, backward differences of the plan's
+positions for a planned one), Eq. 6 and 7 in the world frame.
 """
 
 from __future__ import annotations
@@ -72,6 +78,78 @@ class _Mj:
         return self.R_b @ self.point_base(link, h) + self.x_b
 
 
+class _MjFree:
+    """MuJoCo's hand model on a free joint: the base at each frame's world pose (moving base)."""
+
+    def __init__(self, hand, traj, task):
+        self.hand = hand
+        spec = hand.mj_spec()
+        next(iter(spec.worldbody.bodies)).add_freejoint(name="dexbot_check_base")
+        for j in spec.joints:  # Eq. 5 has no passive joint forces
+            if j.name != "dexbot_check_base":
+                j.damping = np.zeros(3)
+                j.frictionloss = 0.0
+                j.armature = 0.0
+        self.m = spec.compile()
+        self.m.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONTACT
+        self.d = mujoco.MjData(self.m)
+        self.qi = np.array([self.m.jnt_qposadr[self.m.joint(n).id] for n in hand.joint_names])
+        self.di = np.array([self.m.jnt_dofadr[self.m.joint(n).id] for n in hand.joint_names])
+        self.traj = traj
+        self.dt = float(np.diff(traj.t).mean())
+        wrist = task.hand.wrist
+        F = traj.n_frames
+        pos = traj.wrist_pos
+        if wrist is not None and wrist.mode == "prescribed":
+            s = task.base_states(range(F))
+            self.twist = np.hstack([s.velocity_m_s, s.angular_velocity_rad_s])
+            self.rate = np.hstack([s.acceleration_m_s2, s.angular_acceleration_rad_s2])
+        else:  # planned: translation, backward differences (as the synthesis)
+            p1 = np.vstack([pos[:1], pos[:-1]])
+            p2 = np.vstack([pos[:1], pos[:1], pos[:-2]])
+            self.twist = np.hstack([(pos - p1) / self.dt, np.zeros((F, 3))])
+            self.rate = np.hstack([(pos - 2 * p1 + p2) / self.dt**2, np.zeros((F, 3))])
+
+    def close(self):
+        pass
+
+    def set(self, k, q, qd=None, qdd=None):
+        d = self.d
+        d.qpos[:] = 0.0
+        d.qvel[:] = 0.0
+        d.qacc[:] = 0.0
+        d.qpos[:3] = self.traj.wrist_pos[k]
+        d.qpos[3:7] = self.traj.wrist_quat[k]
+        d.qpos[self.qi] = q
+        w, x, y, z = self.traj.wrist_quat[k]
+        from scipy.spatial.transform import Rotation
+
+        R = Rotation.from_quat([x, y, z, w]).as_matrix()
+        d.qvel[:3] = self.twist[k, :3]
+        d.qvel[3:6] = R.T @ self.twist[k, 3:]  # MuJoCo's free joint: ω in the body frame
+        d.qacc[:3] = self.rate[k, :3]
+        d.qacc[3:6] = R.T @ self.rate[k, 3:]
+        if qd is not None:
+            d.qvel[self.di] = qd
+        if qdd is not None:
+            d.qacc[self.di] = qdd
+        mujoco.mj_inverse(self.m, d)
+
+    def inverse_dynamics(self):
+        """The joints' rows of M q̈ + h with the base's motion (mj_inverse) [N·m]."""
+        return self.d.qfrc_inverse[self.di].copy()
+
+    def point_world(self, link, h):
+        b = self.m.body(link).id
+        return self.d.xpos[b] + self.d.xmat[b].reshape(3, 3) @ h
+
+    def jacobian(self, link, h):
+        b = self.m.body(link).id
+        jacp = np.zeros((3, self.m.nv))
+        mujoco.mj_jac(self.m, self.d, jacp, None, self.point_world(link, h), b)
+        return jacp[:, self.di]
+
+
 def _object_point(task, traj, k, p):
     """World position of object point p (object frame, rest shape) at frame k."""
     w, x, y, z = traj.object_quat[k]
@@ -84,26 +162,46 @@ def _object_point(task, traj, k, p):
     return R @ p + traj.object_pos[k], R
 
 
+def _established_pairs(traj: Trajectory, rows_by_frame: dict[int, list[int]]):
+    """(k, i, j): a contact's rows at frame k and k − 1, established at both."""
+    C = traj.contacts
+    for k in range(1, traj.n_frames):
+        prev = {int(C.contact_id[i]): i for i in rows_by_frame.get(k - 1, [])}
+        for i in rows_by_frame.get(k, []):
+            j = prev.get(int(C.contact_id[i]))
+            if j is not None and str(C.state[j]) != "added" and str(C.state[i]) != "added":
+                yield k, i, j
+
+
+def _limits_and_rows(traj: Trajectory, hand, res: Residuals, dt: float):
+    """The limit residuals into `res`; (contacts, frame -> its contact rows, link -> its
+    surfaces)."""
+    lim = hand.limits
+    res.q_limit_rad = float(np.max(np.maximum(lim.lower_rad - traj.q, 0)
+                                   + np.maximum(traj.q - lim.upper_rad, 0)))
+    qd = np.zeros_like(traj.q)
+    qd[1:] = np.diff(traj.q, axis=0) / dt
+    res.qd_limit_rad_s = float(np.max(np.maximum(np.abs(qd) - lim.velocity_rad_s, 0)))
+    res.u_limit_Nm = float(np.max(np.maximum(np.abs(traj.u) - lim.torque_Nm, 0)))
+    C = traj.contacts
+    rows_by_frame: dict[int, list[int]] = {}
+    for i, f in enumerate(C.frame):
+        rows_by_frame.setdefault(int(f), []).append(i)
+    surfaces: dict[str, list] = {}
+    for s in hand.contact_surfaces:
+        surfaces.setdefault(s.link, []).append(s)
+    return C, rows_by_frame, surfaces
+
+
 def check_plan(traj: Trajectory, task, hand) -> Residuals:
     """All residuals of a plan (see the module docstring); largest absolute values."""
     res = Residuals(frames=traj.n_frames)
+    if traj.moving_base:
+        return _check_moving(traj, task, hand, res)
     mj = _Mj(hand, task.base_matrix())
     try:
         dt = float(np.diff(traj.t).mean()) if traj.n_frames > 1 else 1.0
-        lim = hand.limits
-        res.q_limit_rad = float(np.max(np.maximum(lim.lower_rad - traj.q, 0)
-                                       + np.maximum(traj.q - lim.upper_rad, 0)))
-        qd = np.zeros_like(traj.q)
-        qd[1:] = np.diff(traj.q, axis=0) / dt
-        res.qd_limit_rad_s = float(np.max(np.maximum(np.abs(qd) - lim.velocity_rad_s, 0)))
-        res.u_limit_Nm = float(np.max(np.maximum(np.abs(traj.u) - lim.torque_Nm, 0)))
-        C = traj.contacts
-        rows_by_frame: dict[int, list[int]] = {}
-        for i, f in enumerate(C.frame):
-            rows_by_frame.setdefault(int(f), []).append(i)
-        surfaces = {}
-        for s in hand.contact_surfaces:
-            surfaces.setdefault(s.link, []).append(s)
+        C, rows_by_frame, surfaces = _limits_and_rows(traj, hand, res, dt)
         idx = hand.dof_indices
         for k in range(traj.n_frames):
             rows = rows_by_frame.get(k, [])
@@ -144,36 +242,72 @@ def check_plan(traj: Trajectory, task, hand) -> Residuals:
                 res.cone_excess_N = max(res.cone_excess_N, max(0.0, -fn),
                                         max(0.0, ft - C.mu[i] * fn * (1 + 1e-6)))
         # -- Eq. 7: old material points between consecutive frames -----------------------------
-        for k in range(1, traj.n_frames):
-            prev = {int(C.contact_id[i]): i for i in rows_by_frame.get(k - 1, [])}
-            for i in rows_by_frame.get(k, []):
-                j = prev.get(int(C.contact_id[i]))
-                if j is None or str(C.state[j]) == "added" or str(C.state[i]) == "added":
-                    continue
-                link = str(C.link[i])
-                mj.set(traj.q[k - 1])
-                xh0 = mj.point_world(link, C.h[j])
-                mj.set(traj.q[k])
-                xh1 = mj.point_world(link, C.h[j])
-                xp0, _ = _object_point(task, traj, k - 1, C.p[j])
-                xp1, _ = _object_point(task, traj, k, C.p[j])
-                disp = (xh1 - xh0) - (xp1 - xp0)
-                n = -C.normal[j]  # outward object normal at p^{k-1}, world, frame k-1
-                vt = disp - (disp @ n) * n
-                res.checked_eq7 += 1
-                if str(C.state[i]) == "sliding":
-                    f = C.force[i]
-                    ftan = f - (f @ n) * n
-                    dirn = ftan / max(np.linalg.norm(ftan), 1e-15)
-                    along = float(vt @ dirn)
-                    res.eq7_sliding_backwards_m = max(res.eq7_sliding_backwards_m,
-                                                      max(0.0, -along))
-                    res.eq7_sliding_cross_m = max(res.eq7_sliding_cross_m,
-                                                  float(np.linalg.norm(vt - along * dirn)))
-                else:
-                    res.eq7_static_m = max(res.eq7_static_m, float(np.linalg.norm(vt)))
+        for k, i, j in _established_pairs(traj, rows_by_frame):
+            link = str(C.link[i])
+            mj.set(traj.q[k - 1])
+            xh0 = mj.point_world(link, C.h[j])
+            mj.set(traj.q[k])
+            xh1 = mj.point_world(link, C.h[j])
+            xp0, _ = _object_point(task, traj, k - 1, C.p[j])
+            xp1, _ = _object_point(task, traj, k, C.p[j])
+            disp = (xh1 - xh0) - (xp1 - xp0)
+            n = -C.normal[j]  # outward object normal at p^{k-1}, world, frame k-1
+            vt = disp - (disp @ n) * n
+            res.checked_eq7 += 1
+            if str(C.state[i]) == "sliding":
+                f = C.force[i]
+                ftan = f - (f @ n) * n
+                dirn = ftan / max(np.linalg.norm(ftan), 1e-15)
+                along = float(vt @ dirn)
+                res.eq7_sliding_backwards_m = max(res.eq7_sliding_backwards_m,
+                                                  max(0.0, -along))
+                res.eq7_sliding_cross_m = max(res.eq7_sliding_cross_m,
+                                              float(np.linalg.norm(vt - along * dirn)))
+            else:
+                res.eq7_static_m = max(res.eq7_static_m, float(np.linalg.norm(vt)))
     finally:
         mj.close()
+    return res
+
+
+def _check_moving(traj: Trajectory, task, hand, res: Residuals) -> Residuals:
+    """`check_plan` for a moving base (module docstring): Eq. 5 by mj_inverse, world frame."""
+    mj = _MjFree(hand, traj, task)
+    dt = mj.dt
+    C, rows_by_frame, surfaces = _limits_and_rows(traj, hand, res, dt)
+    for k in range(1, traj.n_frames):  # frame 0: the grasp at rest, ū
+        rows = rows_by_frame.get(k, [])
+        q, q1 = traj.q[k], traj.q[k - 1]
+        q2 = traj.q[k - 2] if k >= 2 else q1
+        mj.set(k, q, (q - q1) / dt, (q - 2 * q1 + q2) / dt**2)
+        tau = mj.inverse_dynamics()
+        for i in rows:
+            tau += mj.jacobian(str(C.link[i]), C.h[i]).T @ C.force[i]
+        res.eq5_Nm = max(res.eq5_Nm, float(np.max(np.abs(tau - traj.u[k]))))
+        for i in rows:
+            link = str(C.link[i])
+            if str(C.state[i]) != "added":
+                x_p, _ = _object_point(task, traj, k, C.p[i])
+                res.eq6_m = max(res.eq6_m, float(np.linalg.norm(mj.point_world(link, C.h[i])
+                                                                - x_p)))
+            res.surface_hand_m = max(res.surface_hand_m,
+                                     min(abs(s.distance(C.h[i])) for s in surfaces[link]))
+            res.surface_object_m = max(res.surface_object_m,
+                                       abs(task.object.shape.signed_distance(C.p[i])))
+    for k, i, j in _established_pairs(traj, rows_by_frame):  # Eq. 7, world frame
+        link = str(C.link[i])
+        mj.set(k - 1, traj.q[k - 1])
+        xh0 = mj.point_world(link, C.h[j])
+        mj.set(k, traj.q[k])
+        xh1 = mj.point_world(link, C.h[j])
+        xp0, _ = _object_point(task, traj, k - 1, C.p[j])
+        xp1, _ = _object_point(task, traj, k, C.p[j])
+        disp = (xh1 - xh0) - (xp1 - xp0)
+        n = -C.normal[j]
+        vt = disp - (disp @ n) * n
+        res.checked_eq7 += 1
+        if str(C.state[i]) != "sliding":
+            res.eq7_static_m = max(res.eq7_static_m, float(np.linalg.norm(vt)))
     return res
 
 

@@ -1,0 +1,188 @@
+"""A moving wrist (issue 15, Liu 2009's arm DOFs): the hand base carried along the task's
+world-frame keyframes. Eq. 5 on a moving base against MuJoCo's inverse dynamics of a
+free-floating hand; the task format; the plan file's `wrist_pos`/`wrist_quat`; the bundled
+carry_box_wrist planned (Eq. 5–7 recomputed with MuJoCo in the world frame) and validated with
+the base driven along the plan in simulation."""
+
+from __future__ import annotations
+
+import copy
+
+import mujoco
+import numpy as np
+import pytest
+import yaml
+from plan_checks import check_plan
+from scipy.spatial.transform import Rotation
+
+from dexbot.errors import TaskError, TrajectoryError
+from dexbot.paths import configs_dir
+from dexbot.planner.loop import PlanOptions, plan_task
+from dexbot.planner.output import to_trajectory
+from dexbot.task import load_task, task_from_dict
+from dexbot.trajectory import Trajectory
+from dexbot.validation.validate import ValidationOptions, load_for_validation, validate
+
+TASK = "carry_box_wrist"
+
+
+def _free_hand(hand):
+    """MuJoCo's hand model on a free joint, without passive forces or contacts."""
+    spec = hand.mj_spec()
+    next(iter(spec.worldbody.bodies)).add_freejoint(name="base")
+    for j in spec.joints:
+        if j.name != "base":
+            j.damping = np.zeros(3)
+            j.frictionloss = 0.0
+    m = spec.compile()
+    m.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONTACT
+    return m
+
+
+def test_moving_base_dynamics_match_mujoco_inverse_dynamics(leap_hand):
+    """The joint rows of M[a_b; q̈] + h(q, [v_b; q̇]) (adam, mixed representation) equal
+    MuJoCo's qfrc_inverse of the free-floating hand, at random poses, twists and rates; and the
+    base's motion matters: the fixed-base expression misses it by far more than round-off."""
+    kin = leap_hand.kinematics
+    m = _free_hand(leap_hand)
+    d = mujoco.MjData(m)
+    qi = [m.jnt_qposadr[m.joint(n).id] for n in leap_hand.joint_names]
+    di = [m.jnt_dofadr[m.joint(n).id] for n in leap_hand.joint_names]
+    rng = np.random.default_rng(3)
+    worst = effect = 0.0
+    for trial in range(20):
+        q = rng.uniform(leap_hand.limits.lower_rad, leap_hand.limits.upper_rad)
+        qd, qdd = rng.normal(size=16), 10 * rng.normal(size=16)
+        R = Rotation.random(random_state=trial).as_matrix()
+        p, v, w_body = rng.normal(size=3) * 0.2, rng.normal(size=3), 3 * rng.normal(size=3)
+        a, al_body = 5 * rng.normal(size=3), 20 * rng.normal(size=3)
+        x, y, z, w = Rotation.from_matrix(R).as_quat()
+        d.qpos[:3], d.qpos[3:7], d.qpos[qi] = p, [w, x, y, z], q
+        d.qvel[:3], d.qvel[3:6], d.qvel[di] = v, w_body, qd
+        d.qacc[:3], d.qacc[3:6], d.qacc[di] = a, al_body, qdd
+        mujoco.mj_inverse(m, d)
+        ref = d.qfrc_inverse[di]
+        H = np.eye(4)
+        H[:3, :3], H[:3, 3] = R, p
+        vb = np.r_[v, R @ w_body]  # world-frame twist of the root's origin
+        ab = np.r_[a, R @ al_body]  # ω̇_world = R ω̇_body (ω × ω = 0)
+        mine = (np.array(kin.mass_matrix(H, q)) @ qdd + np.array(kin.base_coupling(H, q)) @ ab
+                + np.array(kin.moving_base_bias(H, q, vb, qd)).ravel())
+        fixed = (np.array(kin.mass_matrix(H, q)) @ qdd + np.array(kin.bias(H, q, qd)).ravel())
+        scale = 1.0 + np.abs(ref).max()
+        worst = max(worst, float(np.abs(mine - ref).max()) / scale)
+        effect = max(effect, float(np.abs(fixed - ref).max()) / scale)
+    assert worst < 1e-10
+    assert effect > 1e-3
+
+
+def _raw(name: str = TASK) -> dict:
+    return yaml.safe_load((configs_dir() / f"{name}.yaml").read_text())
+
+
+def test_the_wrist_keyframes_are_loaded_in_the_world_frame():
+    task = load_task(TASK)
+    assert task.moving_base and task.hand.wrist.mode == "prescribed"
+    frames = range(task.n_frames)
+    base = task.base_states(frames)
+    obj = task.object_states(frames)
+    assert np.allclose(base.position_m[0], task.hand.base.position_m)
+    assert np.allclose(base.position_m[-1] - base.position_m[0], [0.0, 0.1, 0.05], atol=1e-9)
+    assert np.allclose(task.base_matrix(task.n_frames - 1)[:3, 3], base.position_m[-1])
+    # the box's world keyframes follow the wrist's: it keeps its place in the hand
+    assert np.allclose(obj.position_m - base.position_m, obj.position_m[0] - base.position_m[0],
+                       atol=1e-12)
+    assert np.abs(base.acceleration_m_s2).max() > 0.3  # [m/s²]: the fingers feel it
+    # the trajectory frame "hand_base" is the base at t = 0: fixed tasks keep their meaning
+    fixed = load_task("lift_box")
+    assert not fixed.moving_base
+    s = fixed.base_states([0, 20])
+    assert np.allclose(s.position_m, fixed.hand.base.position_m) and not s.velocity_m_s.any()
+
+
+@pytest.mark.parametrize("change, message", [
+    ({"mode": "drive"}, "expected one of ['prescribed', 'planned']"),
+    ({"keyframes": []}, "at least one keyframe"),
+    ({"speed": 1}, "hand.wrist: unknown key"),
+    ({"max_speed_m_s": 1}, "not a key of a prescribed wrist"),
+    ({"keyframes": [{"time_s": 0.0, "position_m": [0, 0, 0]}]},
+     "a keyframe at time_s = 0 must equal the base's pose"),
+    ({"keyframes": [{"time_s": 1.0, "position_m": [0, 0, 1]},
+                    {"time_s": 0.5, "position_m": [0, 0, 1]}]}, "strictly increasing"),
+])
+def test_a_bad_wrist_is_a_task_error_naming_the_key(change, message):
+    raw = _raw()
+    raw["hand"]["wrist"].update(change)
+    with pytest.raises(TaskError, match=r"hand\.wrist") as err:
+        task_from_dict(raw, "bad.yaml")
+    assert message in str(err.value)
+
+
+@pytest.fixture(scope="module")
+def carry_plan(tmp_path_factory, leap_hand):
+    task = load_task(TASK)
+    options = PlanOptions()
+    result = plan_task(task, leap_hand, options)
+    path = tmp_path_factory.mktemp("wrist") / f"{TASK}.npz"
+    return to_trajectory(leap_hand, task, result, options).save(path), result
+
+
+def test_the_carry_satisfies_eq5_to_7_on_the_moving_base(carry_plan, leap_hand):
+    """Every frame's Eq. 5 with the base's fictitious forces (MuJoCo's inverse dynamics of the
+    free-floating hand at the plan's base poses), Eq. 6 and Eq. 7 in the world frame."""
+    path, result = carry_plan
+    traj = Trajectory.load(path)
+    task = load_task(TASK)
+    assert traj.moving_base and traj.header["wrist"]["mode"] == "prescribed"
+    base = task.base_states(range(traj.n_frames))
+    assert np.allclose(traj.wrist_pos, base.position_m, atol=1e-12)
+    assert np.allclose(np.abs(traj.wrist_quat @ traj.wrist_quat[0]), 1.0)
+    r = check_plan(traj, task, leap_hand)
+    assert r.eq5_Nm < 1e-8 and r.eq6_m < 1e-8 and r.eq7_static_m < 1e-8, r
+    assert r.checked_eq7 >= 3 * (traj.n_frames - 1)
+    assert r.q_limit_rad == 0 and r.u_limit_Nm == 0
+    # the fingers hold the box in the carried hand: the plan's joints barely change
+    assert np.abs(traj.q - traj.q[0]).max() < 0.2
+    assert result.stats["ipopt_fallbacks"] == 0
+
+
+def test_the_plan_file_keeps_the_wrist_and_old_files_load(carry_plan, tmp_path):
+    path, _ = carry_plan
+    traj = Trajectory.load(path)
+    data = dict(np.load(path))
+    old = tmp_path / "old.npz"
+    np.savez(old, **{k: v for k, v in data.items() if not k.startswith("wrist_")})
+    loaded = Trajectory.load(old)
+    assert loaded.wrist_pos is None and not loaded.moving_base
+    bad = tmp_path / "bad.npz"
+    np.savez(bad, **{**data, "wrist_pos": data["wrist_pos"][:-1]})
+    with pytest.raises(TrajectoryError, match="wrist_pos"):
+        Trajectory.load(bad)
+    broken = copy.deepcopy(traj)
+    broken.wrist_quat = broken.wrist_quat * 2
+    with pytest.raises(TrajectoryError, match="wrist_quat"):
+        broken.check_structure()
+
+
+def test_a_fixed_base_plan_records_its_constant_base(leap_hand, tmp_path):
+    task = load_task("lift_box")
+    options = PlanOptions(max_frames=3)
+    traj = to_trajectory(leap_hand, task, plan_task(task, leap_hand, options), options)
+    assert np.array_equal(traj.wrist_pos, np.tile(task.hand.base.position_m, (3, 1)))
+    assert np.allclose(traj.wrist_quat, np.tile(task.hand.base.quat_wxyz, (3, 1)))
+    assert not traj.moving_base and traj.header["wrist"]["mode"] == "fixed"
+
+
+def test_the_carry_validates_with_the_base_driven_and_positions_only_drop(carry_plan):
+    """In MuJoCo the hand base (a free joint with an arm's inertia) is driven along the plan's
+    wrist poses; with the planned torques the box follows within 5 mm / 5°; as positions only
+    the fingers do not hold it against its inertia and it falls out of the moving hand."""
+    path, _ = carry_plan
+    traj, hand, task = load_for_validation(path)
+    r = validate(traj, hand, task, ValidationOptions(bus="inprocess"), str(path))
+    assert r.playback.reason == "completed" and r.targets_met, r.lines()
+    assert r.base_pos_err_m is not None and r.base_pos_err_m < 2e-4  # the base tracks
+    moved = r.object_pos[-1] - r.object_pos[0]
+    assert np.allclose(moved, [0.0, 0.1, 0.05], atol=0.005)  # carried with the hand
+    u0 = validate(traj, hand, task, ValidationOptions(bus="inprocess", torque=False), str(path))
+    assert u0.dropped and not u0.targets_met
