@@ -15,7 +15,7 @@ import yaml
 from plan_checks import check_plan
 from scipy.spatial.transform import Rotation
 
-from dexbot.errors import TaskError, TrajectoryError
+from dexbot.errors import PlanningError, TaskError, TrajectoryError
 from dexbot.paths import configs_dir
 from dexbot.planner.loop import PlanOptions, plan_task
 from dexbot.planner.output import to_trajectory
@@ -186,3 +186,44 @@ def test_the_carry_validates_with_the_base_driven_and_positions_only_drop(carry_
     assert np.allclose(moved, [0.0, 0.1, 0.05], atol=0.005)  # carried with the hand
     u0 = validate(traj, hand, task, ValidationOptions(bus="inprocess", torque=False), str(path))
     assert u0.dropped and not u0.targets_met
+
+
+def test_a_planned_wrist_lifts_the_box_10_cm_within_its_bounds(leap_hand, tmp_path):
+    """lift_box_wrist: the base position is a synthesis variable; the wrist does the 10 cm lift
+    the fingers alone cannot (lift_box stops at 3 cm), within its range, speed and acceleration
+    bounds; Eq. 5 (backward differences of the planned base, as the synthesis) holds against
+    MuJoCo's inverse dynamics; in simulation the base follows the plan and the box its path."""
+    task = load_task("lift_box_wrist")
+    wrist = task.hand.wrist
+    assert wrist.mode == "planned"
+    options = PlanOptions()
+    result = plan_task(task, leap_hand, options)
+    path = to_trajectory(leap_hand, task, result, options).save(tmp_path / "lbw.npz")
+    traj = Trajectory.load(path)
+    assert traj.header["wrist"]["mode"] == "planned"
+    offset = traj.wrist_pos - traj.wrist_pos[0]
+    assert offset[-1, 2] > 0.08  # the wrist lifts (of the box's 10 cm)
+    assert np.all(offset >= np.asarray(wrist.position_lower_m) - 1e-9)
+    assert np.all(offset <= np.asarray(wrist.position_upper_m) + 1e-9)
+    dt = float(task.dt_s)
+    v = np.diff(traj.wrist_pos, axis=0) / dt
+    a = np.diff(traj.wrist_pos, n=2, axis=0) / dt**2
+    assert np.abs(v).max() <= wrist.max_speed_m_s + 1e-9
+    assert np.abs(a).max() <= wrist.max_acceleration_m_s2 + 1e-6
+    assert np.allclose(traj.wrist_quat, traj.wrist_quat[0])  # orientation fixed
+    r = check_plan(traj, task, leap_hand)
+    assert r.eq5_Nm < 1e-8 and r.eq6_m < 1e-8 and r.eq7_static_m < 1e-8, r
+    assert np.abs(traj.q - traj.q[0]).max() < 0.2  # the fingers barely move
+    loaded, hand, vtask = load_for_validation(path)
+    v = validate(loaded, hand, vtask, ValidationOptions(bus="inprocess"), str(path))
+    assert v.targets_met, v.lines()
+    assert v.object_pos[-1, 2] - v.object_pos[0, 2] == pytest.approx(0.1, abs=0.005)
+
+
+def test_without_the_wrist_the_fingers_cannot_lift_10_cm(leap_hand):
+    """The same task with a fixed base: the synthesis fails part-way (the fingers' range)."""
+    raw = _raw("lift_box_wrist")
+    del raw["hand"]["wrist"]
+    task = task_from_dict(raw, "fixed_lift_box_wrist.yaml")
+    with pytest.raises(PlanningError, match="hand synthesis failed"):
+        plan_task(task, leap_hand, PlanOptions())
