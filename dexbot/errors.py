@@ -65,3 +65,8 @@ class ServoRefusedError(BusError):
 
 class SafetyError(DexbotError, RuntimeError):
     """A command or a read-back violated a safety limit."""
+
+
+class DexbotWarning(UserWarning):
+    """Root of dexbot's warnings: something was taken with a repair or may not be realised; the
+    command line prints each as one line `dexbot: warning: ...`."""

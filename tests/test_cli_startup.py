@@ -38,3 +38,15 @@ def test_a_subcommand_imports_only_what_it_needs():
     assert not log & {"mujoco", "casadi", "dynamixel_sdk"}, sorted(log & set(HEAVY))
     plan = _imported_after(["plan", "--help"])
     assert "dynamixel_sdk" not in plan
+
+
+def test_a_closed_stdout_ends_quietly():
+    """`dexbot hand info | head -0`: the reader is gone before anything is written; the
+    command ends with the shell's SIGPIPE status (141) and no traceback on stderr."""
+    proc = subprocess.Popen([sys.executable, "-m", "dexbot.cli", "hand", "info"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    assert proc.stdout is not None and proc.stderr is not None
+    proc.stdout.close()  # before the interpreter has started: every write meets a closed pipe
+    err = proc.stderr.read().decode()
+    assert proc.wait(timeout=120) == 141, err
+    assert "Traceback" not in err and "BrokenPipeError" not in err, err

@@ -397,3 +397,26 @@ def test_the_urdf_may_be_a_path_relative_to_the_servo_map(tmp_path):
                                                         f"urdf: {rel / 'leap_hand.urdf'}"))
     hand = Hand.load(folder)
     assert hand.urdf.path.resolve() == (tmp_path / "leap" / "leap_hand.urdf").resolve()
+
+
+@needs_shared
+def test_the_command_line_says_a_repair_in_one_line(tmp_path):
+    """`dexbot plan` with a hand whose URDF MuJoCo needs repaired: one `dexbot: warning:` line
+    naming the link, not Python's warning format with its source line."""
+    import subprocess
+    import sys
+
+    folder = _public_leap(tmp_path)
+    _edit(folder, "leap_hand_right.urdf",
+          '<inertia ixx="0.000004798" ixy="0.000000012" ixz="0.000000004" iyy="0.000002862" '
+          'iyz="0.000000011" izz="0.000004234"/>',
+          '<inertia ixx="0.000001" ixy="0" ixz="0" iyy="0.000001" iyz="0" izz="0.00001"/>')
+    proc = subprocess.run([sys.executable, "-m", "dexbot.cli", "plan", "lift_box", "--hand",
+                           str(folder), "--frames", "2", "--quiet", "--no-jit",
+                           "-o", str(tmp_path / "p.npz")],
+                          capture_output=True, text=True, timeout=600)
+    # (lift_box's grasp is the bundled hand's: this hand refuses it, in one line too)
+    assert "Traceback" not in proc.stderr, proc.stderr
+    lines = [ln for ln in proc.stderr.splitlines() if "'pip'" in ln]
+    assert lines and all(ln.startswith("dexbot: warning: ") for ln in lines), proc.stderr
+    assert "HandDescriptionWarning" not in proc.stderr and "warnings.warn" not in proc.stderr

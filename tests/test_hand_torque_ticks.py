@@ -81,3 +81,21 @@ def test_without_joint_angles_all_of_u_counts_and_position_mode_is_named(tmp_pat
     assert any("position mode (3) does not realise" in w for w in r.warnings)
     with pytest.raises(ValueError, match="expected finite torques of shape"):
         torque_ticks(hand, np.full((3, 2), 0.1))
+
+
+def test_dexbot_plan_says_the_ticks_and_warns_on_a_stiff_hand(tmp_path, capsys):
+    """`dexbot plan` prints the tick summary; with P 800 on the D'Claw's XM430s the planned
+    grip of the bundled can lift is too few ticks and each loaded joint is warned about."""
+    from dexbot.cli import main
+
+    stiff = _dclaw_with(tmp_path, "position_p_gain: 100", "position_p_gain: 800")
+    out = tmp_path / "plan.npz"
+    code = main(["plan", "dclaw_lift_can", "--hand", str(stiff.folder), "--frames", "3",
+                 "--quiet", "-o", str(out)])
+    captured = capsys.readouterr()
+    assert code == 0 and out.exists()
+    assert "planned contact torques as goal offsets (mode 5)" in captured.out
+    warned = [line for line in captured.err.splitlines() if "fewer than 5 ticks" in line
+              or ("fewer than" in line and "P gain 800" in line)]
+    assert warned, captured.err
+    assert all(line.startswith("warning: joint ") for line in warned)

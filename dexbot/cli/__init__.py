@@ -14,8 +14,9 @@ import contextlib
 import importlib
 import os
 import sys
+import warnings
 
-from dexbot.errors import DexbotError
+from dexbot.errors import DexbotError, DexbotWarning
 
 # name -> (module, one-line help). Nested commands ("hand info") use a space.
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
@@ -102,6 +103,7 @@ def main(argv: list[str] | None = None) -> int:
         try:
             trace_phase("import")
             _default_gl_backend()
+            _one_line_warnings()
             argv = sys.argv[1:] if argv is None else list(argv)
             parser = build_parser(argv)
             args = parser.parse_args(argv)
@@ -117,6 +119,33 @@ def main(argv: list[str] | None = None) -> int:
         except KeyboardInterrupt:  # a Ctrl-C the handlers did not see (another thread's)
             _say("dexbot: interrupted by SIGINT (Ctrl-C)")
             return 130
+        except BrokenPipeError:  # stdout's reader went away (`dexbot hand info | head`)
+            _silence_stdout()
+            return 128 + 13  # as a program killed by SIGPIPE: the shell's convention
+
+
+def _one_line_warnings() -> None:
+    """dexbot's own warnings as `dexbot: warning: MESSAGE` on stderr (no source line); others as
+    Python shows them."""
+    if getattr(warnings.showwarning, "dexbot_one_line", False):
+        return
+    default = warnings.showwarning
+
+    def show(message, category, filename, lineno, file=None, line=None):  # type: ignore[no-untyped-def]
+        if issubclass(category, DexbotWarning):
+            _say(f"dexbot: warning: {message}")
+        else:
+            default(message, category, filename, lineno, file, line)
+
+    show.dexbot_one_line = True  # type: ignore[attr-defined]
+    warnings.showwarning = show
+
+
+def _silence_stdout() -> None:
+    """Point stdout at /dev/null so the interpreter's final flush does not fail again."""
+    with contextlib.suppress(OSError, ValueError):
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
 
 
 def _say(line: str) -> None:

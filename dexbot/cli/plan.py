@@ -1,7 +1,9 @@
 """`dexbot plan TASK.yaml -o OUT.npz`: plan a manipulation task into a trajectory file.
 
 A progress bar (tqdm, on stderr) while it runs, a summary at the end (frames, contacts added,
-largest constraint residual, time per frame), the file written atomically.
+largest constraint residual, time per frame, how many goal ticks the planned contact torques are
+in mode 5, with a warning per joint where they are too few to realise), the file written
+atomically.
 """
 
 from __future__ import annotations
@@ -44,6 +46,7 @@ def run(args: argparse.Namespace) -> int:
     from dexbot.planner.output import to_trajectory
     from dexbot.planner.synthesis import SynthesisOptions, SynthesizerCache
     from dexbot.robot import Hand
+    from dexbot.robot.stiffness import torque_ticks
     from dexbot.task.loader import load_task
 
     if args.frames is not None and args.frames < 2:
@@ -97,5 +100,9 @@ def run(args: argparse.Namespace) -> int:
     print(f"  synthesis functions: {code}")
     if s.get("ipopt_fallbacks"):
         print(f"  {s['ipopt_fallbacks']} frame(s) needed the Ipopt fallback")
+    ticks = torque_ticks(hand, traj.u, traj.q, task.base_matrix())
+    print(f"  {ticks.summary()}")
+    for line in ticks.warnings:
+        print(f"warning: {line}", file=sys.stderr)
     print(f"wrote {path}")
     return 0

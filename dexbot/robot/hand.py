@@ -12,7 +12,7 @@ import mujoco
 import numpy as np
 from numpy.typing import NDArray
 
-from dexbot.errors import HandDescriptionError
+from dexbot.errors import DexbotWarning, HandDescriptionError
 from dexbot.paths import hardware_dir
 from dexbot.robot.kinematics import HandKinematics
 from dexbot.robot.limits import JointLimits, LimitArrays, effective_limits, stack
@@ -25,7 +25,7 @@ DEFAULT_HAND = "leap_hand"
 SERVO_MAP_FILE = "servo_map.yaml"
 
 
-class HandDescriptionWarning(UserWarning):
+class HandDescriptionWarning(DexbotWarning):
     """A hand description was taken with a repair (a URDF flaw) or gives a collision geom no
     contact surface; the message names the link."""
 
