@@ -23,6 +23,8 @@ from pathlib import Path
 
 import pytest
 
+pytestmark = pytest.mark.e2e  # a real Ray runtime: `pytest -m "not e2e and not slow"` skips it
+
 KF_Y = "trajectory.keyframes[1].position_m[1]"
 STATUS_SWEEP = f"""\
 name: statuses

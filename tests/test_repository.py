@@ -35,6 +35,7 @@ def test_ruff_is_clean():
     assert result.returncode == 0, result.stdout + result.stderr
 
 
+@pytest.mark.e2e
 def test_mypy_is_clean():
     result = subprocess.run(
         [_tool("mypy"), "dexbot"],
@@ -45,6 +46,7 @@ def test_mypy_is_clean():
     assert result.returncode == 0, result.stdout + result.stderr
 
 
+@pytest.mark.e2e
 def test_wheel_carries_the_data_folders(tmp_path):
     """`pip install .` gives a package that finds hardware/, configs/ and sim/ from anywhere."""
     result = subprocess.run(

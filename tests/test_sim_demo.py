@@ -19,6 +19,8 @@ from dexbot.cli.demo import DEFAULT_TASK, STILLS, VIDEO_FRAMES, VIDEO_SIZE
 from dexbot.driver.log import read_log
 from dexbot.trajectory import Trajectory
 
+pytestmark = pytest.mark.e2e  # full runs: `pytest -m "not e2e and not slow"` skips them
+
 DPI = 90  # dexbot.report.plots saves at 90 dots per inch
 
 

@@ -37,6 +37,8 @@ from dexbot.validation.validate import (
     validate,
 )
 
+pytestmark = pytest.mark.e2e  # plans run in physics; `pytest -m "not e2e and not slow"` skips
+
 TASK = "drag_box_heavy"
 LAST_LINE = re.compile(r"^max_pos_err_mm=(\S+) max_rot_err_deg=(\S+) dropped=([01])$")
 

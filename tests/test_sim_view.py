@@ -106,6 +106,7 @@ def test_a_process_without_offscreen_gl_renders_in_a_child(plan, tmp_path, monke
         render.render_plan(plan, tmp_path / "bad", width=100, height=100)
 
 
+@pytest.mark.e2e
 def test_the_frames_frame_the_palm_stamp_the_time_and_draw_the_forces(plan, tmp_path):
     """Frames are 640×480 by default; the camera frames every hand geom (the palm too) and the
     object; each frame carries its plan time; the force arrows change the picture."""
@@ -150,6 +151,7 @@ def test_the_frames_frame_the_palm_stamp_the_time_and_draw_the_forces(plan, tmp_
     assert np.count_nonzero(yellow & (np.abs(a.astype(int) - b).sum(axis=2) > 60)) > 50
 
 
+@pytest.mark.e2e
 def test_every_report_figure_has_a_title_and_a_legend_off_the_curves(plan, tmp_path, monkeypatch):
     from dexbot.report import plots
 

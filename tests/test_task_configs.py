@@ -181,7 +181,6 @@ def test_grasp_outside_the_joint_limits_is_an_error(leap_hand) -> None:
 
 
 def test_scene_object_has_mujoco_sizes_and_world_pose() -> None:
-    pytest.importorskip("dexbot.sim.scene")
     task = load_task("lift_box")
     obj = to_scene_object(task)
     assert obj.shape == "box" and obj.size == pytest.approx((0.03, 0.05, 0.02))
