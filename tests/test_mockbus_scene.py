@@ -2,19 +2,27 @@
 
 from __future__ import annotations
 
+import shutil
+from pathlib import Path
+
 import mujoco
 import numpy as np
 import pytest
 
 from dexbot.errors import ConfigError
+from dexbot.robot import Hand
+from dexbot.servo import servo_spec
 from dexbot.sim.scene import (
-    MENAGERIE_FRICTIONLOSS,
-    MENAGERIE_JOINT_DAMPING,
     MENAGERIE_TIP_FRICTION,
     SceneObject,
     build_scene,
     hand_indices,
 )
+
+REPO = Path(__file__).resolve().parents[1]
+MENAGERIE_LEAP_JOINT = {"damping": 0.03, "frictionloss": 0.001, "armature": 0.0}
+"""MuJoCo Menagerie leap_hand/right_hand.xml: <joint damping="0.03" frictionloss="0.001"/> (no
+armature), written here as the independent reference the LEAP defaults must reproduce."""
 
 OBJECTS = [
     SceneObject("cube", "box", (0.02, 0.02, 0.02), 0.05, 0.8, (0.15, 0.0, 0.05)),
@@ -36,10 +44,6 @@ def _step_quietly(model, data, n):
 
 def test_scene_has_the_hand_table_and_objects(leap_hand):
     model = build_scene(leap_hand, OBJECTS).compile()
-    for name in leap_hand.joint_names:
-        joint = model.joint(name)
-        assert model.dof_damping[joint.dofadr[0]] == MENAGERIE_JOINT_DAMPING
-        assert model.dof_frictionloss[joint.dofadr[0]] == MENAGERIE_FRICTIONLOSS
     for tip in leap_hand.servo_map.fingertips:  # fixed links are kept as bodies
         assert model.body(tip).id > 0
     assert model.geom("table").size[2] > 0
@@ -53,6 +57,48 @@ def test_scene_has_the_hand_table_and_objects(leap_hand):
                  if model.body(model.geom_bodyid[g]).name == "fingertip"]
     assert tip_geoms and all(model.geom_friction[g][0] == MENAGERIE_TIP_FRICTION
                              for g in tip_geoms)
+
+
+def _joint_dynamics(model: mujoco.MjModel, hand: Hand) -> dict[str, list[float]]:
+    dofs = [model.joint(name).dofadr[0] for name in hand.joint_names]
+    return {
+        "damping": [float(model.dof_damping[d]) for d in dofs],
+        "frictionloss": [float(model.dof_frictionloss[d]) for d in dofs],
+        "armature": [float(model.dof_armature[d]) for d in dofs],
+    }
+
+
+def test_leap_joints_get_menageries_damping_friction_loss_and_armature(leap_hand):
+    got = _joint_dynamics(build_scene(leap_hand).compile(), leap_hand)
+    for key, value in MENAGERIE_LEAP_JOINT.items():
+        assert got[key] == [value] * leap_hand.n_joints, key
+
+
+def test_a_servo_map_value_reaches_the_mujoco_model(tmp_path):
+    folder = tmp_path / "hand"
+    shutil.copytree(REPO / "hardware" / "leap_hand", folder)
+    path = folder / "servo_map.yaml"
+    text = path.read_text()
+    old = '"3":  {id: 3}'
+    assert old in text, "test setup: joint 3's entry not found in LEAP's servo map"
+    path.write_text(text.replace(old, '"3":  {id: 3, damping_Nm_s_per_rad: 0.05, '
+                                      'frictionloss_Nm: 0.002, armature_kg_m2: 1.0e-5}'))
+    hand = Hand.load(folder)
+    got = _joint_dynamics(build_scene(hand).compile(), hand)
+    i = hand.joint_names.index("3")
+    assert (got["damping"][i], got["frictionloss"][i], got["armature"][i]) == (0.05, 0.002, 1e-5)
+    others = [j for j in range(hand.n_joints) if j != i]
+    assert {got["damping"][j] for j in others} == {MENAGERIE_LEAP_JOINT["damping"]}
+
+
+def test_dclaw_joints_get_the_xm430_w210_defaults():
+    hand = Hand.load("dclaw")
+    w210 = servo_spec("XM430-W210-T")
+    got = _joint_dynamics(build_scene(hand).compile(), hand)
+    assert got["damping"] == [w210.sim_damping_Nm_s_per_rad] * hand.n_joints
+    assert got["frictionloss"] == [w210.sim_frictionloss_Nm] * hand.n_joints
+    assert got["armature"] == [w210.sim_armature_kg_m2] * hand.n_joints
+    assert w210.sim_armature_kg_m2 != MENAGERIE_LEAP_JOINT["armature"]  # not LEAP's any more
 
 
 def test_hand_indices_agree_with_the_hand_model(leap_hand):

@@ -114,10 +114,10 @@ XM430-W210-T:
   operating_modes: [0, 1, 3, 4, 5, 16]
   max_baud_bps: 4500000
   source: https://emanual.robotis.com/docs/en/dxl/x/xm430-w210/
-  sim_damping_Nm_s_per_rad: 0.0
-  sim_frictionloss_Nm: 0.06
-  sim_armature_kg_m2: 0.036
-  sim_source: XM430-W350-T's (ROBOTIS open_manipulator_x.xml) scaled to the 212.6:1 gearbox (353.5:1 there) - friction ∝ N, armature ∝ N²
+  sim_damping_Nm_s_per_rad: 0.1
+  sim_frictionloss_Nm: 0.0
+  sim_armature_kg_m2: 0.001
+  sim_source: ROBEL's own D'Claw model (google-research/robel-scenes dclaw/assets/dependencies3xh.xml, XM430-W210-T joints; no friction loss)
 XH430-W350-T:
   model_number: 1000
   stall_torque_Nm: 3.4

@@ -6,10 +6,13 @@ is the plane z = 0, with its material) and `stage.xml` (lights, the cameras "fro
 "top", the headlight). Nothing in `stage.xml` collides or has mass.
 
 The hand keeps its URDF joint and link names (fixed links stay bodies, so fingertip frames
-exist), is placed at `hand_pos`/`hand_quat`, and gets the joint properties of MuJoCo
-Menagerie's LEAP Hand model (leap_hand/right_hand.xml): damping 0.03 N·m·s/rad, frictionloss
-0.001 N·m, armature 0 (Menagerie sets none), geom friction 0.2 and 0.5 on the fingertip links,
-the implicitfast integrator, elliptic friction cones and impratio 100. Self-collisions are
+exist) and is placed at `hand_pos`/`hand_quat`. Each joint gets the damping, friction loss and
+armature (reflected rotor inertia) of its servo map entry (`damping_Nm_s_per_rad`,
+`frictionloss_Nm`, `armature_kg_m2`; defaults per servo model with their sources in
+`dexbot/servo/specs.yaml`: for the LEAP Hand's XC330-M288 MuJoCo Menagerie's LEAP values, damping
+0.03 N·m·s/rad, frictionloss 0.001 N·m, no armature). The rest follows Menagerie's LEAP Hand
+model (leap_hand/right_hand.xml): geom friction 0.2 and 0.5 on the fingertip links, the
+implicitfast integrator, elliptic friction cones and impratio 100. Self-collisions are
 filtered like Menagerie's (which excludes the palm against each finger's first three links and
 the finger bases against each other), written as a rule on the kinematic tree so it holds for
 any hand: a body never collides with a descendant at most three joints away, nor a finger's
@@ -44,10 +47,6 @@ from dexbot.errors import ConfigError
 from dexbot.paths import data_dir
 from dexbot.robot.hand import Hand
 
-MENAGERIE_JOINT_DAMPING = 0.03
-"""Joint damping of MuJoCo Menagerie's LEAP Hand [N·m·s/rad]."""
-MENAGERIE_FRICTIONLOSS = 0.001
-"""Joint friction loss of MuJoCo Menagerie's LEAP Hand [N·m]."""
 MENAGERIE_GEOM_FRICTION = 0.2
 """Sliding friction of Menagerie's LEAP Hand geoms (its tips: 0.5)."""
 MENAGERIE_TIP_FRICTION = 0.5
@@ -240,9 +239,6 @@ def build_scene(
     hand_pos: Sequence[float] = DEFAULT_HAND_POS,
     hand_quat: Sequence[float] = (1.0, 0.0, 0.0, 0.0),
     timestep: float = DEFAULT_TIMESTEP_S,
-    joint_damping: float = MENAGERIE_JOINT_DAMPING,
-    frictionloss: float = MENAGERIE_FRICTIONLOSS,
-    armature: float = 0.0,
     motors: bool = False,
     table_friction: float | None = None,
 ) -> mujoco.MjSpec:
@@ -254,7 +250,6 @@ def build_scene(
         table: add a table whose top face is the plane z = 0.
         hand_pos, hand_quat: pose of the hand's root link in the world [m], (w, x, y, z).
         timestep: physics step [s].
-        joint_damping, frictionloss, armature: per hand joint [N·m·s/rad], [N·m], [kg·m²].
         motors: add a motor actuator (gear 1, unlimited) per hand joint.
         table_friction: the table's sliding friction with everything (priority 2); None:
             MuJoCo's default geom friction 1, combined by the larger value.
@@ -284,14 +279,13 @@ def build_scene(
         raise ConfigError(f"hand_quat: expected a unit quaternion (w, x, y, z), found {hand_quat}")
     root.quat = quat
 
-    hand_joints = set(hand.joint_names)
-    for joint in spec.joints:
-        if joint.name in hand_joints:
-            damping = np.zeros(3)  # MuJoCo 4: [linear, (higher-order terms)]
-            damping[0] = joint_damping
-            joint.damping = damping
-            joint.frictionloss = frictionloss
-            joint.armature = armature
+    for servo in hand.servos:  # the URDF's <dynamics> give way to the servo map's values
+        joint = spec.joint(servo.joint)
+        damping = np.zeros(3)  # MuJoCo 4: [linear, (higher-order terms)]
+        damping[0] = servo.damping_Nm_s_per_rad
+        joint.damping = damping
+        joint.frictionloss = servo.frictionloss_Nm
+        joint.armature = servo.armature_kg_m2
     tip_links = {hand.link_parent.get(tip, tip) for tip in hand.servo_map.fingertips}
     for geom in spec.geoms:
         sliding = MENAGERIE_TIP_FRICTION if geom.parent.name in tip_links else (
