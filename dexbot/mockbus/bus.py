@@ -34,14 +34,16 @@ from numpy.typing import NDArray
 from dexbot.errors import ConfigError, PortError
 from dexbot.mockbus.chain import Reply, ServoChain
 from dexbot.mockbus.faults import FaultInjector, ScheduledFault, parse_fault
+from dexbot.mockbus.present import PresentTable
 from dexbot.mockbus.protocol import CorruptPacket, Instruction
 from dexbot.mockbus.pty_server import PtyServer
 from dexbot.mockbus.registers import register_map
-from dexbot.mockbus.servo import EmulatedServo, PresentTable
+from dexbot.mockbus.servo import EmulatedServo
 from dexbot.robot.hand import DEFAULT_HAND, Hand
 from dexbot.sim.physics import PhysicsRunner, Simulation
-from dexbot.sim.scene import SceneObject, build_scene
-from dexbot.sim.servo_model import MotorParams, ServoBank
+from dexbot.sim.scene import SceneObject, SceneOptions, build_scene
+from dexbot.sim.servo_command import MotorParams
+from dexbot.sim.servo_model import ServoBank
 
 FloatArray = NDArray[np.float64]
 
@@ -74,7 +76,7 @@ class MockBus:
         speed: float = 1.0,
         initial_q: Sequence[float] | None = None,
         link: str | os.PathLike[str] | None = None,
-        scene_options: dict[str, object] | None = None,
+        scene_options: SceneOptions | None = None,
         clock: Callable[[], float] | None = None,
         faults: Sequence[ScheduledFault | str] = (),
     ) -> None:
@@ -84,7 +86,7 @@ class MockBus:
         self.objects = tuple(objects)
         self.realtime = realtime
         self.speed = speed
-        spec = build_scene(self.hand, self.objects, **(scene_options or {}))  # type: ignore[arg-type]
+        spec = build_scene(self.hand, self.objects, **(scene_options or {}))
         self.model = spec.compile()
         servos = self.hand.servos
         self.bank = ServoBank(MotorParams.from_specs([s.spec for s in servos]))
@@ -101,6 +103,7 @@ class MockBus:
             self.bank,
             self.sim,
             [s.spec.current_unit_A if s.spec.has_current_sensing else 1e-3 for s in servos],
+            [s.servo_id for s in servos],
         )
         for i, js in enumerate(servos):
             regmap = register_map(js.spec.model_number)

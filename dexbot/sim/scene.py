@@ -1,10 +1,18 @@
-"""MuJoCo scenes composed with `mujoco.MjSpec`: a hand's URDF, a table and task objects.
+"""MuJoCo scenes composed with `mujoco.MjSpec`: a hand's URDF, the scene assets, task objects.
+
+The scene assets are MJCF files in the top-level `sim/` folder (packed into the wheel as
+`dexbot/_data/sim/`), attached to the hand's spec: `table.xml` (the table, a box whose top face
+is the plane z = 0, with its material) and `stage.xml` (lights, the cameras "front", "side" and
+"top", the headlight). Nothing in `stage.xml` collides or has mass.
 
 The hand keeps its URDF joint and link names (fixed links stay bodies, so fingertip frames
-exist), is placed at `hand_pos`/`hand_quat`, and gets the joint properties of MuJoCo
-Menagerie's LEAP Hand model (leap_hand/right_hand.xml): damping 0.03 N·m·s/rad, frictionloss
-0.001 N·m, armature 0 (Menagerie sets none), geom friction 0.2 and 0.5 on the fingertip links,
-the implicitfast integrator, elliptic friction cones and impratio 100. Self-collisions are
+exist) and is placed at `hand_pos`/`hand_quat`. Each joint gets the damping, friction loss and
+armature (reflected rotor inertia) of its servo map entry (`damping_Nm_s_per_rad`,
+`frictionloss_Nm`, `armature_kg_m2`; defaults per servo model with their sources in
+`dexbot/servo/specs.yaml`: for the LEAP Hand's XC330-M288 MuJoCo Menagerie's LEAP values, damping
+0.03 N·m·s/rad, frictionloss 0.001 N·m, no armature). The rest follows Menagerie's LEAP Hand
+model (leap_hand/right_hand.xml): geom friction 0.2 and 0.5 on the fingertip links, the
+implicitfast integrator, elliptic friction cones and impratio 100. Self-collisions are
 filtered like Menagerie's (which excludes the palm against each finger's first three links and
 the finger bases against each other), written as a rule on the kinematic tree so it holds for
 any hand: a body never collides with a descendant at most three joints away, nor a finger's
@@ -28,18 +36,17 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
+from typing import TypedDict
 
 import mujoco
 import numpy as np
 from numpy.typing import NDArray
 
 from dexbot.errors import ConfigError
+from dexbot.paths import data_dir
 from dexbot.robot.hand import Hand
 
-MENAGERIE_JOINT_DAMPING = 0.03
-"""Joint damping of MuJoCo Menagerie's LEAP Hand [N·m·s/rad]."""
-MENAGERIE_FRICTIONLOSS = 0.001
-"""Joint friction loss of MuJoCo Menagerie's LEAP Hand [N·m]."""
 MENAGERIE_GEOM_FRICTION = 0.2
 """Sliding friction of Menagerie's LEAP Hand geoms (its tips: 0.5)."""
 MENAGERIE_TIP_FRICTION = 0.5
@@ -47,8 +54,10 @@ DEFAULT_TIMESTEP_S = 0.001
 """Physics step [s]: the servo model's assumed control period (dexbot.sim.servo_model)."""
 DEFAULT_HAND_POS = (0.0, 0.0, 0.10)
 """Hand root position above the table top [m]: at q = 0 every hand geom clears the table."""
-TABLE_HALF_SIZE = (0.30, 0.30, 0.02)
-"""Table box half-sizes [m]; its top face is the plane z = 0."""
+TABLE_ASSET = "table.xml"
+"""The table (`sim/table.xml`): a box whose top face is the plane z = 0, geom name "table"."""
+STAGE_ASSET = "stage.xml"
+"""Lights, cameras and the headlight (`sim/stage.xml`)."""
 SELF_COLLISION_EXCLUDE_DEPTH = 3
 
 _SHAPES = {
@@ -172,6 +181,24 @@ class SceneObject:
         return (fr[0], fr[1], fr[2])
 
 
+class SceneOptions(TypedDict, total=False):
+    """Keyword arguments of `build_scene` besides the hand and the objects (its Args)."""
+
+    table: bool
+    hand_pos: Sequence[float]
+    hand_quat: Sequence[float]
+    timestep: float
+    motors: bool
+    table_friction: float | None
+
+
+class HandPlacement(TypedDict):
+    """`build_scene`'s pose of the hand's root link (`hand_pos` [m], `hand_quat` (w, x, y, z))."""
+
+    hand_pos: Sequence[float]
+    hand_quat: Sequence[float]
+
+
 def _joint_depths(spec: mujoco.MjSpec) -> dict[str, tuple[int, list[str]]]:
     """For each body: (number of joints from the root, names of its ancestors)."""
     out: dict[str, tuple[int, list[str]]] = {}
@@ -212,9 +239,6 @@ def build_scene(
     hand_pos: Sequence[float] = DEFAULT_HAND_POS,
     hand_quat: Sequence[float] = (1.0, 0.0, 0.0, 0.0),
     timestep: float = DEFAULT_TIMESTEP_S,
-    joint_damping: float = MENAGERIE_JOINT_DAMPING,
-    frictionloss: float = MENAGERIE_FRICTIONLOSS,
-    armature: float = 0.0,
     motors: bool = False,
     table_friction: float | None = None,
 ) -> mujoco.MjSpec:
@@ -226,7 +250,6 @@ def build_scene(
         table: add a table whose top face is the plane z = 0.
         hand_pos, hand_quat: pose of the hand's root link in the world [m], (w, x, y, z).
         timestep: physics step [s].
-        joint_damping, frictionloss, armature: per hand joint [N·m·s/rad], [N·m], [kg·m²].
         motors: add a motor actuator (gear 1, unlimited) per hand joint.
         table_friction: the table's sliding friction with everything (priority 2); None:
             MuJoCo's default geom friction 1, combined by the larger value.
@@ -240,6 +263,9 @@ def build_scene(
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
     spec.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
     spec.option.impratio = 100.0
+    # Materials are kept (a URDF's visuals are not imported: MuJoCo's URDF parser skips them).
+    spec.compiler.discardvisual = False
+    _drop_visual_geoms(spec)
 
     roots = list(spec.worldbody.bodies)
     if len(roots) != 1:
@@ -253,14 +279,13 @@ def build_scene(
         raise ConfigError(f"hand_quat: expected a unit quaternion (w, x, y, z), found {hand_quat}")
     root.quat = quat
 
-    hand_joints = set(hand.joint_names)
-    for joint in spec.joints:
-        if joint.name in hand_joints:
-            damping = np.zeros(3)  # MuJoCo 4: [linear, (higher-order terms)]
-            damping[0] = joint_damping
-            joint.damping = damping
-            joint.frictionloss = frictionloss
-            joint.armature = armature
+    for servo in hand.servos:  # the URDF's <dynamics> give way to the servo map's values
+        joint = spec.joint(servo.joint)
+        damping = np.zeros(3)  # MuJoCo 4: [linear, (higher-order terms)]
+        damping[0] = servo.damping_Nm_s_per_rad
+        joint.damping = damping
+        joint.frictionloss = servo.frictionloss_Nm
+        joint.armature = servo.armature_kg_m2
     tip_links = {hand.link_parent.get(tip, tip) for tip in hand.servo_map.fingertips}
     for geom in spec.geoms:
         sliding = MENAGERIE_TIP_FRICTION if geom.parent.name in tip_links else (
@@ -269,17 +294,13 @@ def build_scene(
         geom.friction = np.array([sliding, 0.005, 0.0001])
     _add_self_collision_filter(spec)
 
+    _attach_asset(spec, STAGE_ASSET)
     if table:
-        geom = spec.worldbody.add_geom(
-            name="table",
-            type=mujoco.mjtGeom.mjGEOM_BOX,
-            size=np.array(TABLE_HALF_SIZE),
-            pos=np.array([0.0, 0.0, -TABLE_HALF_SIZE[2]]),
-            rgba=np.array([0.55, 0.45, 0.35, 1.0]),
-        )
+        _attach_asset(spec, TABLE_ASSET)
         if table_friction is not None:
             if not (math.isfinite(table_friction) and table_friction >= 0):
                 raise ConfigError(f"table_friction: expected >= 0, found {table_friction}")
+            geom = spec.geom("table")
             geom.friction = np.array([table_friction, 0.005, 0.0001])
             geom.priority = TABLE_PRIORITY
     names = {b.name for b in spec.bodies}
@@ -323,6 +344,49 @@ def build_scene(
 
 TABLE_PRIORITY = 2
 """Geom priority of a table given its own friction (above an object's priority 1)."""
+
+
+def scene_asset(name: str) -> Path:
+    """The path of a scene asset of this installation (`sim/NAME` of a checkout, or the wheel's
+    copy)."""
+    path = data_dir("sim") / name
+    if not path.is_file():
+        raise ConfigError(f"scene asset {path} is missing; expected dexbot's MJCF file {name}")
+    return path
+
+
+def _attach_asset(spec: mujoco.MjSpec, name: str) -> None:
+    """Attach the worldbody of the MJCF asset `name` to `spec`'s world (and take its
+    headlight). Its geoms, lights and cameras keep their names; materials and textures are
+    named `<file stem>/<name>` (MuJoCo attaches with a prefix; an empty one it warns about)."""
+    path = scene_asset(name)
+    try:
+        child = mujoco.MjSpec.from_file(str(path))
+    except Exception as exc:  # MuJoCo raises ValueError with its parser's message
+        raise ConfigError(f"scene asset {path}: MuJoCo cannot read it: {exc}") from None
+    prefix = f"{path.stem}/"
+    spec.attach(child, prefix=prefix, frame=spec.worldbody.add_frame())
+    for element in (*spec.geoms, *spec.lights, *spec.cameras):
+        if element.name.startswith(prefix):
+            element.name = element.name[len(prefix):]
+    if child.lights or child.cameras:  # the stage: its headlight too
+        light, own = spec.visual.headlight, child.visual.headlight
+        light.ambient, light.diffuse, light.specular = own.ambient, own.diffuse, own.specular
+
+
+def _drop_visual_geoms(spec: mujoco.MjSpec) -> None:
+    """Delete geoms that neither collide nor carry mass (contype = conaffinity = 0), as the
+    compiler's `discardvisual` does (which would also delete the scene's materials), and the
+    meshes only they used."""
+    visual = [g for g in spec.geoms if g.contype == 0 and g.conaffinity == 0]
+    if not visual:
+        return
+    for geom in visual:
+        spec.delete(geom)
+    used = {g.meshname for g in spec.geoms}
+    for mesh in list(spec.meshes):
+        if mesh.name not in used:
+            spec.delete(mesh)
 
 
 def _add_deformable_box(body: mujoco.MjsBody, obj: SceneObject, spring: SceneSpring) -> None:
