@@ -18,6 +18,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from dexbot.errors import HandDescriptionError, UnknownServoModelError
+from dexbot.robot.compose import Attachment, compose_urdf
 from dexbot.robot.datafile import read_yaml
 from dexbot.robot.mesh_fit import frame_with_z
 from dexbot.robot.surfaces import ContactSurface
@@ -48,7 +49,9 @@ _TOP_KEYS = {
     "soft_limits",
     "fingertips",
     "contact_surfaces",
+    "attach",
 }
+_ATTACH_KEYS = {"urdf", "parent_link", "xyz_m", "rpy_rad"}
 _SURFACE_KEYS = {
     "sphere": {"center_m", "radius_m"},
     "capsule": {"center_m", "axis", "radius_m", "half_length_m"},
@@ -115,16 +118,24 @@ class ServoMap:
     servos: tuple[JointServo, ...]
     fingertips: tuple[str, ...]
     contact_surfaces: dict[str, tuple[ContactSurface, ...]] = field(default_factory=dict)
+    attach: tuple[Attachment, ...] = ()
 
     @property
     def joint_names(self) -> list[str]:
         return [s.joint for s in self.servos]
 
+    def _path(self, name: str) -> Path:
+        p = Path(name).expanduser()
+        return p if p.is_absolute() else self.path.parent / p
+
     @property
     def urdf_path(self) -> Path:
-        """The URDF: `urdf` relative to the servo map's folder (or absolute)."""
-        p = Path(self.urdf).expanduser()
-        return p if p.is_absolute() else self.path.parent / p
+        """The URDF: `urdf` relative to the servo map's folder (or absolute); with `attach`,
+        the URDF composed of it and the attached ones (`dexbot.robot.compose`)."""
+        if not self.attach:
+            return self._path(self.urdf)
+        return compose_urdf(self._path(self.urdf),
+                            [(self._path(a.urdf), a) for a in self.attach])
 
 
 def _check_keys(found: dict[str, Any], allowed: set[str], where: str) -> None:
@@ -398,4 +409,31 @@ def load_servo_map(path: Path) -> ServoMap:
         servos=tuple(servos),
         fingertips=tuple(fingertips),
         contact_surfaces=_surfaces(raw.get("contact_surfaces"), f"{path}: contact_surfaces"),
+        attach=_attachments(raw.get("attach"), f"{path}: attach"),
     )
+
+
+def _attachments(raw: Any, where: str) -> tuple[Attachment, ...]:
+    """`attach:`, a list of {urdf, parent_link, xyz_m, rpy_rad} (`dexbot.robot.compose`)."""
+    if raw is None:
+        return ()
+    if not isinstance(raw, list):
+        raise HandDescriptionError(f"{where}: expected a list of attached URDFs, found {raw!r}")
+    out = []
+    for i, item in enumerate(raw):
+        w = f"{where}[{i}]"
+        item = _mapping(item, w, "a mapping {urdf, parent_link, xyz_m, rpy_rad}")
+        _check_keys(item, _ATTACH_KEYS, w)
+        for key in ("urdf", "parent_link"):
+            if not isinstance(item.get(key), str) or not item[key]:
+                raise HandDescriptionError(f"{w}: {key}: expected a name, found "
+                                           f"{item.get(key)!r}")
+        vec = {}
+        for key, hi in (("xyz_m", 10.0), ("rpy_rad", 10.0)):
+            v = item.get(key, [0.0, 0.0, 0.0])
+            if not isinstance(v, list) or len(v) != 3:
+                raise HandDescriptionError(f"{w}: {key}: expected 3 numbers, found {v!r}")
+            vec[key] = tuple(float(_number(x, f"{w}: {key}", lo=-hi, hi=hi)) for x in v)
+        out.append(Attachment(item["urdf"], item["parent_link"], vec["xyz_m"],  # type: ignore[arg-type]
+                              vec["rpy_rad"]))  # type: ignore[arg-type]
+    return tuple(out)

@@ -145,9 +145,8 @@ def _meshes(link: ET.Element, tag: str) -> tuple[str, ...]:
     return tuple(out)
 
 
-def read_urdf(path: Path) -> UrdfInfo:
-    """Parse the URDF's links and actuated joints; errors name the file and the element."""
-    path = Path(path)
+def parse_urdf_xml(path: Path) -> ET.Element:
+    """The URDF's <robot> element; errors name the file."""
     if not path.is_file():
         raise HandDescriptionError(f"URDF not found: expected a file at {path}")
     try:
@@ -156,6 +155,13 @@ def read_urdf(path: Path) -> UrdfInfo:
         raise HandDescriptionError(f"{path} is not well-formed XML: {exc}") from None
     if root.tag != "robot":
         raise HandDescriptionError(f"{path}: expected a <robot> root element, found <{root.tag}>")
+    return root
+
+
+def read_urdf(path: Path) -> UrdfInfo:
+    """Parse the URDF's links and actuated joints; errors name the file and the element."""
+    path = Path(path)
+    root = parse_urdf_xml(path)
     link_elems = root.findall("link")
     links = tuple(link.get("name", "") for link in link_elems)
     if not links:
