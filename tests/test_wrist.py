@@ -12,7 +12,7 @@ import mujoco
 import numpy as np
 import pytest
 import yaml
-from plan_checks import check_plan
+from plan_checks import assert_plan_physical, check_plan
 from scipy.spatial.transform import Rotation
 
 from dexbot.errors import PlanningError, TaskError, TrajectoryError
@@ -227,3 +227,75 @@ def test_without_the_wrist_the_fingers_cannot_lift_10_cm(leap_hand):
     task = task_from_dict(raw, "fixed_lift_box_wrist.yaml")
     with pytest.raises(PlanningError, match="hand synthesis failed"):
         plan_task(task, leap_hand, PlanOptions())
+
+
+# -- a hand on Dynamixel wrist joints (hardware/leap_wrist) ------------------------------------
+def test_the_wrist_hand_is_the_leap_hand_composed_by_reference(leap_hand):
+    """hardware/leap_wrist holds only the wrist; its URDF is composed on load with the LEAP
+    Hand's under the flange, and its fingertips are the LEAP Hand's carried by the wrist chain
+    (75 mm along z at zero wrist angles, turned by the pitch and roll joints)."""
+    from dexbot.paths import hardware_dir
+    from dexbot.robot import Hand
+
+    folder = hardware_dir() / "leap_wrist"
+    urdfs = [p.read_text() for p in folder.iterdir() if p.suffix == ".urdf"]
+    assert len(urdfs) == 1 and urdfs[0].count("<link") == 3  # the wrist's links only
+    assert "palm_lower" not in urdfs[0]  # nothing of LEAP's copied
+    hand = Hand.load("leap_wrist")
+    assert hand.joint_names == [*leap_hand.joint_names, "wrist_pitch", "wrist_roll"]
+    assert hand.root_link == "wrist_mount"
+    assert np.allclose(hand.limits.torque_Nm[16:], 1.5 * hand.units.torque_constant_Nm_per_A[16:])
+    rng = np.random.default_rng(5)
+    for _ in range(5):
+        q = rng.uniform(hand.limits.lower_rad, hand.limits.upper_rad)
+        pitch, roll = q[16:]
+        T = (Rotation.from_rotvec([0, pitch, 0]).as_matrix()
+             @ Rotation.from_rotvec([0, 0, roll]).as_matrix())
+        H_leap = np.eye(4)
+        H_leap[:3, :3] = T
+        H_leap[:3, 3] = Rotation.from_rotvec([0, pitch, 0]).as_matrix() @ [0, 0, 0.045] + \
+            T @ [0, 0, 0.03]
+        for link in ("fingertip", "thumb_fingertip"):
+            a = np.array(hand.kinematics.point_position(link)(np.eye(4), q, [0, 0, 0]))
+            b = np.array(leap_hand.kinematics.point_position(link)(H_leap, q[:16], [0, 0, 0]))
+            assert np.allclose(a, b, atol=1e-12)
+
+
+def test_a_bad_attachment_is_an_error_naming_it(tmp_path):
+    from dexbot.errors import HandDescriptionError
+    from dexbot.paths import hardware_dir
+    from dexbot.robot.compose import Attachment, compose_urdf
+
+    wrist = hardware_dir() / "leap_wrist" / "wrist.urdf"
+    leap = hardware_dir() / "leap_hand" / "leap_hand.urdf"
+    with pytest.raises(HandDescriptionError, match="parent_link 'nowhere'"):
+        compose_urdf(wrist, [(leap, Attachment(str(leap), "nowhere"))])
+    with pytest.raises(HandDescriptionError, match="already used"):
+        compose_urdf(wrist, [(wrist, Attachment(str(wrist), "wrist_flange"))])
+    with pytest.raises(HandDescriptionError, match="URDF not found"):
+        compose_urdf(wrist, [(tmp_path / "x.urdf", Attachment("x.urdf", "wrist_flange"))])
+
+
+def test_the_wrist_joints_tilt_the_box_and_it_validates(tmp_path):
+    """tilt_box_wrist_joints: the box turns 20° about the wrist's pitch axis; the plan does it
+    with the wrist pitch (the cheap joint in Eq. 8's units of τ̄), the fingers keep the grasp,
+    and in simulation (the wrist servos simulated like the fingers') it follows the plan."""
+    from dexbot.robot import Hand
+
+    task = load_task("tilt_box_wrist_joints")
+    hand = Hand.load(task.hand.name)
+    options = PlanOptions()
+    result = plan_task(task, hand, options)
+    path = to_trajectory(hand, task, result, options).save(tmp_path / "tilt.npz")
+    traj = Trajectory.load(path)
+    pitch = traj.q[:, hand.joint_names.index("wrist_pitch")]
+    assert pitch[0] - pitch[-1] > 0.25  # [rad] of the box's 0.35
+    assert np.abs(traj.q[:, :16] - traj.q[0, :16]).max() < pitch[0] - pitch[-1]
+    # Eq. 6 at the assert_plan_physical tolerance: the grasp's angles are written to 1e-6
+    # rad, on the wrist's 0.2 m lever 3e-7 m at frame 0
+    r = assert_plan_physical(traj, task, hand)
+    assert r.eq5_Nm < 1e-8 and r.eq7_static_m < 1e-8, r
+    loaded, vhand, vtask = load_for_validation(path)
+    v = validate(loaded, vhand, vtask, ValidationOptions(bus="inprocess"), str(path))
+    assert v.targets_met, v.lines()
+    assert v.object_pos[-1, 2] - v.object_pos[0, 2] > 0.03  # lifted on the arc
