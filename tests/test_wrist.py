@@ -118,6 +118,26 @@ def test_a_bad_wrist_is_a_task_error_naming_the_key(change, message):
     assert message in str(err.value)
 
 
+@pytest.mark.parametrize("change, message", [
+    ({"position_lower_m": [0.01, 0, 0]}, "expected lower ≤ 0 ≤ upper"),
+    ({"max_speed_m_s": 0}, "max_speed_m_s"),
+    ({"max_acceleration_m_s2": -1}, "max_acceleration_m_s2"),
+    ({"keyframes": [{"time_s": 1.0}]}, "not a key of a planned wrist"),
+    ({"position_upper_m": [0, 0]}, "expected a list of 3 numbers"),
+])
+def test_a_bad_planned_wrist_is_a_task_error_naming_the_key(change, message):
+    raw = _raw("lift_box_wrist")
+    raw["hand"]["wrist"].update(change)
+    with pytest.raises(TaskError, match=r"hand\.wrist") as err:
+        task_from_dict(raw, "bad.yaml")
+    assert message in str(err.value)
+    del raw["hand"]["wrist"]["max_speed_m_s"]
+    with pytest.raises(TaskError, match="a planned wrist expects"):
+        task_from_dict({**raw, "hand": {**raw["hand"], "wrist": {
+            k: v for k, v in _raw("lift_box_wrist")["hand"]["wrist"].items()
+            if k != "max_speed_m_s"}}}, "bad.yaml")
+
+
 @pytest.fixture(scope="module")
 def carry_plan(tmp_path_factory, leap_hand):
     task = load_task(TASK)
