@@ -319,3 +319,48 @@ def test_the_wrist_joints_tilt_the_box_and_it_validates(tmp_path):
     v = validate(loaded, vhand, vtask, ValidationOptions(bus="inprocess"), str(path))
     assert v.targets_met, v.lines()
     assert v.object_pos[-1, 2] - v.object_pos[0, 2] > 0.03  # lifted on the arc
+
+
+def test_the_torque_cap_rows_carry_the_bases_fictitious_forces(leap_hand):
+    """With `planner.joint_torque_limits` on a prescribed wrist, the force planner's linearised
+    caps −τ̄ − G ≤ Σ Jᵀf ≤ τ̄ − G hold G = the joints' rows of MuJoCo's inverse dynamics of the
+    hand at rest on the accelerating base (free-floating model, mj_inverse)."""
+    from dexbot.planner.contacts import detect_contacts
+    from dexbot.planner.forces import ForcePlanner
+    from dexbot.planner.wrist import WristTrack
+
+    raw = _raw()
+    raw["planner"]["joint_torque_limits"] = True
+    task = task_from_dict(raw, "carry_caps.yaml")
+    wrist = WristTrack(task, task.n_frames)
+    fp = ForcePlanner(task, leap_hand)
+    fp.base_pose, fp.base_motion = wrist.pose, wrist.motion
+    contacts = detect_contacts(leap_hand, task)
+    q = task.grasp_vector(leap_hand.joint_names)
+    m = _free_hand(leap_hand)
+    d = mujoco.MjData(m)
+    qi = [m.jnt_qposadr[m.joint(n).id] for n in leap_hand.joint_names]
+    di = [m.jnt_dofadr[m.joint(n).id] for n in leap_hand.joint_names]
+    tau = leap_hand.limits.torque_Nm
+    effect = 0.0
+    for k in (0, 10, 20, 30):
+        fp._q_now = q
+        problem = fp.problem(k, contacts, 1)
+        H = wrist.pose(k)
+        vb, ab = wrist.motion(k)
+        R = H[:3, :3]
+        x, y, z, w = Rotation.from_matrix(R).as_quat()
+        d.qpos[:3], d.qpos[3:7], d.qpos[qi] = H[:3, 3], [w, x, y, z], q
+        d.qvel[:] = 0.0
+        d.qacc[:] = 0.0
+        d.qvel[:3], d.qvel[3:6] = vb[:3], R.T @ vb[3:]
+        d.qacc[:3], d.qacc[3:6] = ab[:3], R.T @ ab[3:]
+        mujoco.mj_inverse(m, d)
+        G = d.qfrc_inverse[di]
+        assert np.allclose(problem.tq_lo, -tau - G, atol=1e-12)
+        assert np.allclose(problem.tq_hi, tau - G, atol=1e-12)
+        d.qvel[:6] = 0.0
+        d.qacc[:6] = 0.0
+        mujoco.mj_inverse(m, d)
+        effect = max(effect, float(np.abs(G - d.qfrc_inverse[di]).max()))
+    assert effect > 1e-5  # [N·m]: the base's acceleration matters at these frames

@@ -58,6 +58,7 @@ class ForceStage:
         fp = ForcePlanner(self.task, self.hand, qp_solver=solver)
         if self.wrist is not None and self.wrist.moving:
             fp.base_pose = self.wrist.pose
+            fp.base_motion = self.wrist.motion
         return fp
 
     def plan_once(self, k: int, contacts: list[Contact], q: Vec) -> ForcePlan:

@@ -92,6 +92,9 @@ class ForcePlanner:
         self.base_pose: Callable[[int], Vec] = task.base_matrix
         """The hand base's 4×4 world pose at a frame (the planner loop's, for a planned wrist):
         where the torque-cap rows and §4.3's candidate points put the hand."""
+        self.base_motion: Callable[[int], tuple[Vec, Vec]] | None = None
+        """A moving base's twist v_b and its rate a_b (world, (linear, angular)) at a frame:
+        the fictitious forces in the torque-cap rows."""
         self._grasp_q: Vec | None = None
         self._adder: ContactAdder | None = None
 
@@ -130,8 +133,9 @@ class ForcePlanner:
     # -- the window problem ------------------------------------------------------------------
     def _torque_blocks(self, k: int, contacts: list[Contact]) -> tuple[Vec, Vec, Vec]:
         """Jᵀ of each contact point at the current pose (world) and the torque bounds
-        −τ̄ − G(q), τ̄ − G(q): the linearised caps of Eq. 5 (at rest, u = G + Σ Jᵀ f; on a
-        moving base at its pose of frame k, without the base's fictitious forces)."""
+        −τ̄ − G(q), τ̄ − G(q): the linearised caps of Eq. 5 (the hand at rest, u = G + Σ Jᵀ f;
+        on a moving base at its pose of frame k, G with the fictitious forces of its motion,
+        M_jb a_b + h_j(q, v_b, 0) − h_j(q, 0, 0), `base_motion`)."""
         q = self._q_now if self._q_now is not None else self._grasp
         links = tuple(con.link for con in contacts)
         fun = self._jac_funs.get(links)
@@ -144,6 +148,10 @@ class ForcePlanner:
                   h=np.concatenate([con.h for con in contacts]))
         JT = out["JT"].reshape(len(contacts), self._n_torque, 3)  # each J column-major
         G = out["G"]
+        if self.task.moving_base and self.base_motion is not None:
+            vb, ab = self.base_motion(k)
+            G = G + np.asarray(_fictitious_function(self.hand)(
+                np.asarray(self.base_pose(k), dtype=float), q, vb, ab)).ravel()
         tau = np.asarray(self.hand.limits.torque_Nm, dtype=float)
         return JT, -tau - G, tau - G
 
@@ -400,6 +408,23 @@ class ForcePlanner:
 
 
 _TORQUE_FUNCTIONS: dict[tuple[str, tuple[str, ...]], cs.Function] = {}
+_FICTITIOUS_FUNCTIONS: dict[str, cs.Function] = {}
+
+
+def _fictitious_function(hand: Hand) -> cs.Function:
+    """(H, q, v_b, a_b) -> the joint torques of a moving base's fictitious forces on the hand
+    at rest, M_jb a_b + h_j(q, v_b, 0) − h_j(q, 0, 0) [N·m]; built once per process and hand."""
+    fun = _FICTITIOUS_FUNCTIONS.get(hand.description_digest)
+    if fun is None:
+        kin, nj = hand.kinematics, int(hand.n_joints)
+        Hs, qs = cs.SX.sym("H", 4, 4), cs.SX.sym("q", nj)
+        vb, ab = cs.SX.sym("vb", 6), cs.SX.sym("ab", 6)
+        zero = cs.DM.zeros(nj)
+        f = (cs.mtimes(kin.base_coupling(Hs, qs), ab) + kin.moving_base_bias(Hs, qs, vb, zero)
+             - kin.bias(Hs, qs, zero))
+        fun = cs.Function("fictitious", [Hs, qs, vb, ab], [f])
+        _FICTITIOUS_FUNCTIONS[hand.description_digest] = fun
+    return fun
 
 
 def _torque_function(hand: Hand, links: tuple[str, ...]) -> cs.Function:
