@@ -77,6 +77,8 @@ class WristTrack:
         """The base's twist v_b and its rate a_b at frame k (world, (linear, angular)):
         prescribed, the task's; planned, backward differences of the positions known so far
         (frame k's is the last solved one until it is solved)."""
+        if self.mode == "fixed":
+            return np.zeros(6), np.zeros(6)
         if self.mode == "prescribed":
             b = self.input(k)
             assert b is not None
@@ -84,8 +86,6 @@ class WristTrack:
         dt = float(self.task.dt_s)
         p, p1, p2 = (self.pose(k - i)[:3, 3] for i in range(3))
         zero = np.zeros(3)
-        if self.mode == "fixed":
-            return np.zeros(6), np.zeros(6)
         return (np.concatenate([(p - p1) / dt, zero]),
                 np.concatenate([(p - 2 * p1 + p2) / dt**2, zero]))
 
