@@ -38,20 +38,32 @@ class RawCodec:
         else:
             self._cur_unit = np.where(np.isfinite(u.current_unit_A), u.current_unit_A, np.nan)
             self.current_limit_raw = np.zeros(len(self._zero), dtype=np.int64)
+        self._tick_min_f = self.tick_min.astype(float)
+        self._tick_max_f = self.tick_max.astype(float)
+        self._cur_limit_f = self.current_limit_raw.astype(float)
 
     # -- commands ---------------------------------------------------------------------------
     def goal_ticks(self, position_rad: FloatArray) -> IntArray:
         """Goal Position(116) [ticks] for joint angles [rad], within the limits' ticks."""
-        raw = np.rint(self._zero + self._scale * np.asarray(position_rad, dtype=float))
-        return np.clip(raw, self.tick_min, self.tick_max).astype(np.int64)
+        raw = np.multiply(self._scale, position_rad, dtype=float)
+        raw += self._zero
+        np.rint(raw, out=raw)
+        np.maximum(raw, self._tick_min_f, out=raw)  # np.clip, without its Python overhead
+        np.minimum(raw, self._tick_max_f, out=raw)
+        return raw.astype(np.int64)
 
     def goal_current_raw(self, current_A: FloatArray) -> IntArray:
         """Goal Current(102) [current units]: a non-negative cap in current-based position mode,
         the signed set-point (joint direction applied) in current mode; |raw| ≤ the limit."""
         i = np.asarray(current_A, dtype=float)
         if self.mode is TorqueMode.CURRENT_POSITION:
-            raw = np.trunc(np.abs(i) / self._cur_unit + 1e-9)
-            return np.clip(raw, 0, self.current_limit_raw).astype(np.int64)
+            raw = np.abs(i)
+            raw /= self._cur_unit
+            raw += 1e-9
+            np.trunc(raw, out=raw)
+            np.maximum(raw, 0.0, out=raw)
+            np.minimum(raw, self._cur_limit_f, out=raw)
+            return raw.astype(np.int64)
         if self.mode is TorqueMode.CURRENT:
             raw = np.trunc(self._dir * i / self._cur_unit)
             lim = self.current_limit_raw

@@ -69,6 +69,14 @@ from dexbot.bus.base import Bus, BusInfo, Command, Feedback, TorqueMode
 from dexbot.bus.codec import RawCodec
 from dexbot.bus.guard import CommandGuard
 from dexbot.bus.port_lock import PortLock, busy_error
+from dexbot.bus.sdk_cycle import (
+    INST_SYNC_WRITE,
+    FastReadPacket,
+    SyncWritePacket,
+    byte_table,
+    sdk_packet,
+    write_all,
+)
 from dexbot.errors import BusError, BusTimeoutError, ConfigError, PortError, ServoRefusedError
 from dexbot.robot import Hand
 from dexbot.servo import control_table, servo_spec
@@ -300,6 +308,7 @@ class SdkBus(Bus):
         self.layout = "indirect" if config.indirect else "direct"
         self.fast = config.fast_read
         self._fast_failures = 0
+        self._opened_read = False  # a cycle's read has worked once (connect is done with it)
         self._notes: list[str] = list(config.notes)
         self._latency = "not set"
         self._ids_list = list(self.ids)
@@ -475,6 +484,14 @@ class SdkBus(Bus):
         self.write_length = self.write_dtype.itemsize - 1
         self._write_buf = np.zeros(self.n, dtype=self.write_dtype)
         self._write_buf["id"] = self._id_array
+        names = self.write_dtype.names or ()
+        self._write_pos = self._write_buf["pos"] if "pos" in names else None
+        self._write_cur = self._write_buf["cur"] if "cur" in names else None
+        table = byte_table(self.ph)
+        self._writer = SyncWritePacket(self.ph, self.write_address, self._write_buf, table)
+        self._reader = FastReadPacket(
+            self.ph, self.read_address, self.read_length, self.ids, self.block_dtype, table
+        )
 
     def wire_time(self) -> float:
         """This layout's line time per cycle at the baud rate [s]."""
@@ -845,68 +862,60 @@ class SdkBus(Bus):
                 return
 
     def _check_read_path(self) -> None:
-        """A first read; if fast sync read fails three times, fall back to sync read."""
+        """A first read; if fast sync read fails `fast_fallback_after` times in a row, the same
+        fallback as during a run (`_fast_failed`): sync read, or an error naming both."""
         if not self.fast:
             self.read()
             return
-        last: BusError | None = None
-        for _ in range(3):
+        for _ in range(max(1, self.config.fast_fallback_after)):
             try:
-                self._fast_read()
+                self._read_fields()
                 return
             except PortError:
                 raise
-            except BusError as exc:
-                last = exc
-        self.fast = False
-        try:
-            self.read()
-        except BusError as exc:
-            raise BusError(
-                f"neither fast sync read ({last}) nor sync read ({exc}) works on {self.config.port}"
-            ) from exc
-        self._notes.append(f"fast sync read failed 3 times ({last}); using sync read instead")
+            except BusError:
+                if not self.fast:  # switched to sync read and that failed too
+                    raise
+                continue
 
     # -- per cycle --------------------------------------------------------------------------
-    def _goal_params(self, cmd: Command, buf: np.ndarray) -> list[int]:
-        """The SYNC WRITE parameter bytes of `cmd` (checked by the guard), filled into `buf`."""
+    def _goal_params(self, cmd: Command, buf: np.ndarray) -> None:
+        """Fill `buf` (the SYNC WRITE records) with `cmd`'s goals, checked by the guard."""
         self.guard.check(cmd)
-        names = buf.dtype.names or ()
-        if "pos" in names:
-            buf["pos"] = self.codec.goal_ticks(cmd.position_rad)
-        if "cur" in names:
-            buf["cur"] = self.codec.goal_current_raw(cmd.current_A)
-        return list(buf.tobytes())
+        if buf is self._write_buf:  # the cycle's own buffer: its field views, made once
+            pos, cur = self._write_pos, self._write_cur
+        else:
+            names = buf.dtype.names or ()
+            pos = buf["pos"] if "pos" in names else None
+            cur = buf["cur"] if "cur" in names else None
+        if pos is not None:
+            pos[...] = self.codec.goal_ticks(cmd.position_rad)
+        if cur is not None:
+            cur[...] = self.codec.goal_current_raw(cmd.current_A)
 
     def write(self, cmd: Command) -> None:
-        param = self._goal_params(cmd, self._write_buf)
-        result = self._call(
-            "sync write",
-            self.ph.syncWriteTxOnly,
-            self.port,
-            self.write_address,
-            self.write_length,
-            param,
-            len(param),
-        )
-        exc = _result_error("sync write of the goals", result, 0, self.ph)
-        if exc is not None:
-            raise exc
+        """One SYNC WRITE of the goals: the packet prepared at connect, its goal bytes and CRC
+        filled in (`dexbot.bus.sdk_cycle.SyncWritePacket`)."""
+        self._goal_params(cmd, self._write_buf)
+        port = self._port()
+        data = self._writer.build()
+        try:
+            write_all(port.ser.fileno(), data, self._write_timeout_s)
+        except _PORT_ERRORS as exc:
+            raise PortError(f"sync write: port {self.config.port} failed: {exc!r}") from exc
 
     def sync_write_packet(self, cmd: Command) -> bytes:
         """The exact SYNC WRITE instruction packet `write(cmd)` sends (stuffed, with CRC)."""
-        param = self._goal_params(cmd, self._write_buf.copy())
-        body = [0xFE, 0, 0, 0x83]
-        body += [self.write_address & 0xFF, self.write_address >> 8]
-        body += [self.write_length & 0xFF, self.write_length >> 8, *param]
-        packet = [0xFF, 0xFF, 0xFD, 0x00, *body, 0, 0]
-        length = len(param) + 7
-        packet[5], packet[6] = length & 0xFF, length >> 8
-        packet = self.ph.addStuffing(packet)
-        total = packet[5] + (packet[6] << 8) + 7
-        crc = self.ph.updateCRC(0, packet, total - 2)
-        packet[total - 2], packet[total - 1] = crc & 0xFF, crc >> 8
-        return bytes(packet[:total])
+        buf = self._write_buf.copy()
+        self._goal_params(cmd, buf)
+        params = [self.write_address & 0xFF, self.write_address >> 8]
+        params += [self.write_length & 0xFF, self.write_length >> 8, *buf.tobytes()]
+        return sdk_packet(self.ph, INST_SYNC_WRITE, params)
+
+    @property
+    def _write_timeout_s(self) -> float:
+        """How long a cycle's packet may wait for room in the port's output buffer [s]."""
+        return max(0.1, self._read_timeout_ms() * 1e-3)
 
     def _read_timeout_ms(self) -> float:
         if self.config.read_timeout_s is not None:
@@ -914,77 +923,71 @@ class SdkBus(Bus):
         return (2.0 * self.wire_time() + 0.002) * 1e3
 
     def read(self) -> Feedback:
-        if self.fast:
-            try:
-                blocks = self._fast_read()
-                self._fast_failures = 0
-            except PortError:
-                raise
-            except BusError as exc:
-                self._fast_failures += 1
-                if self._fast_failures >= self.config.fast_fallback_after:
-                    blocks = self._try_fallback(exc)
-                else:
-                    raise
-        else:
-            blocks = self._sync_read()
-        return self._decode(blocks)
+        return self._decode(self._read_fields())
 
-    def _try_fallback(self, cause: BusError) -> np.ndarray:
+    def _read_fields(self) -> dict[str, np.ndarray]:
+        """One read of the read block (fast, falling back to sync read): the blocks' fields."""
+        if not self.fast:
+            return self._sync_read()
+        try:
+            fields = self._fast_read()
+        except PortError:
+            raise
+        except BusError as exc:
+            return self._fast_failed(exc)
         self._fast_failures = 0
-        blocks = self._sync_read()  # raises if this fails too: fast read stays on
+        return fields
+
+    def _fast_failed(self, cause: BusError) -> dict[str, np.ndarray]:
+        """A fast sync read failed: after `fast_fallback_after` failures in a row, try SYNC
+        READ; if it works, keep it (said in the notes) and return its blocks; else re-raise.
+        The one fallback, at connect and during a run."""
+        self._fast_failures += 1
+        if self._fast_failures < self.config.fast_fallback_after:
+            raise cause
+        self._fast_failures = 0
+        try:
+            fields = self._sync_read()
+        except PortError:
+            raise
+        except BusError as exc:
+            if not self._opened_read:  # the first read at connect: neither works
+                self.fast = False
+                raise BusError(
+                    f"neither fast sync read ({cause}) nor sync read ({exc}) works on "
+                    f"{self.config.port}"
+                ) from exc
+            raise  # fast read stays on
         self.fast = False
-        note = (
+        self._notes.append(
             f"fast sync read failed {self.config.fast_fallback_after} times in a row "
             f"({cause}); switched to sync read"
         )
-        self._notes.append(note)
         self._info = self._make_info()
-        return blocks
+        return fields
 
-    def _send_read_request(self, fast: bool) -> PortHandler:
-        """Send the (FAST) SYNC READ request and arm the reply timeout; returns the port."""
-        kind = "fast sync read" if fast else "sync read"
+    def _fast_read(self) -> dict[str, np.ndarray]:
+        """One FAST SYNC READ: the prepared request, the reply read into its buffer and checked
+        there (`dexbot.bus.sdk_cycle.FastReadPacket`); its blocks' fields (views)."""
         port = self._port()
-        result = self._call(
-            f"{kind} request",
-            self.ph.syncReadTx,
-            port,
-            self.read_address,
-            self.read_length,
-            self._ids_list,
-            self.n,
-            fast,
-        )
-        exc = _result_error(f"{kind} request", result, 0, self.ph)
-        if exc is not None:
-            raise exc
-        port.setPacketTimeoutMillis(self._read_timeout_ms())
-        return port
+        reader = self._reader
+        try:
+            port.ser.reset_input_buffer()  # what the SDK's txPacket does before each packet
+            write_all(port.ser.fileno(), reader.request, self._write_timeout_s)
+            ok = reader.receive(port.ser.fileno(), self._read_timeout_ms() * 1e-3)
+        except _PORT_ERRORS as exc:
+            raise PortError(f"fast sync read: port {self.config.port} failed: {exc!r}") from exc
+        if ok:
+            self._opened_read = True
+            return reader.fields
+        raise self._diagnose_fast(reader.received(), reader.expected)
 
-    def _fast_read(self) -> np.ndarray:
-        """One FAST SYNC READ: the reply's blocks as a structured array (err, id, data…, crc)."""
-        port = self._send_read_request(fast=True)
-        n, length = self.n, self.read_length
-        rx, result = self._call("fast sync read", self.ph.rxPacket, port, True)
-        expected = 8 + n * (length + 4)
-        if result == COMM_SUCCESS and len(rx) == expected and rx[4] == 0xFE:
-            blocks = np.frombuffer(bytes(rx), dtype=self.block_dtype, count=n, offset=8)
-            if not np.array_equal(blocks["id"], self._id_array):
-                raise BusError(
-                    f"fast sync read: reply blocks from IDs {blocks['id'].tolist()}; expected "
-                    f"{self.ids}"
-                )
-            return blocks
-        raise self._diagnose_fast(rx, result, expected)
-
-    def _diagnose_fast(self, rx: list[int], result: int, expected: int) -> BusError:
+    def _diagnose_fast(self, data: bytes, expected: int) -> BusError:
         """Name what went wrong with a fast reply: silent servo, bad block, short packet."""
         length = self.read_length
         timeout = self._read_timeout_ms()
-        if not rx:
+        if not data:
             return BusTimeoutError(f"fast sync read: no reply within {timeout:.1f} ms")
-        data = bytes(rx)
         good: list[int] = []
         if len(data) >= 8:
             crc = self.ph.updateCRC(0, list(data[:8]), 8)
@@ -1008,13 +1011,31 @@ class SdkBus(Bus):
                 f"fast sync read: reply cut short after {len(data)} of {expected} bytes within "
                 f"{timeout:.1f} ms; servo ID {missing[0]} did not answer (answered: {good})"
             )
-        return BusError(
-            f"fast sync read: {self.ph.getTxRxResult(result)} ({len(data)} of {expected} bytes)"
-        )
+        if len(data) == expected and data[4] == 0xFE and not missing:
+            return BusError(
+                f"fast sync read: reply blocks from IDs {list(data[9 :: length + 4])}; "
+                f"expected {self.ids}"
+            )
+        text = self.ph.getTxRxResult(COMM_RX_CORRUPT)
+        return BusError(f"fast sync read: {text} ({len(data)} of {expected} bytes)")
 
-    def _sync_read(self) -> np.ndarray:
-        """One SYNC READ (a status packet per servo), as the same structured blocks."""
-        port = self._send_read_request(fast=False)
+    def _sync_read(self) -> dict[str, np.ndarray]:
+        """One SYNC READ (a status packet per servo, through the SDK), as the same fields."""
+        port = self._port()
+        result = self._call(
+            "sync read request",
+            self.ph.syncReadTx,
+            port,
+            self.read_address,
+            self.read_length,
+            self._ids_list,
+            self.n,
+            False,
+        )
+        exc = _result_error("sync read request", result, 0, self.ph)
+        if exc is not None:
+            raise exc
+        port.setPacketTimeoutMillis(self._read_timeout_ms())
         n, length = self.n, self.read_length
         blocks = np.zeros(n, dtype=self.block_dtype)
         raw = blocks.view(np.uint8).reshape(n, length + 4)
@@ -1029,26 +1050,26 @@ class SdkBus(Bus):
                 raise BusError(f"sync read of servo ID {sid}: {len(data)} bytes; expected {length}")
             raw[k, 0], raw[k, 1] = error, sid
             raw[k, 2 : 2 + length] = data
-        return blocks
+        self._opened_read = True
+        return {name: blocks[name] for name in self.block_dtype.names or ()}
 
-    def _decode(self, rec: np.ndarray) -> Feedback:
+    def _decode(self, rec: dict[str, np.ndarray]) -> Feedback:
+        """The blocks' register values in SI (new arrays: a Feedback is the caller's to keep)."""
         now = time.perf_counter()
-        names = rec.dtype.names or ()
         errors = rec["err"]
-        bad = errors & 0x7F
-        if np.any(bad):
-            k = int(np.flatnonzero(bad)[0])
+        if (errors & 0x7F).any():
+            k = int(np.flatnonzero(errors & 0x7F)[0])
             raise BusError(
                 f"read of servo ID {self.ids[k]}: {self.ph.getRxPacketError(int(errors[k]))}"
             )
         alert = (errors & STATUS_ALERT) != 0
-        if "hw" in names:
+        if "hw" in rec:
             hw = rec["hw"].astype(np.int64)
         else:
             hw = np.zeros(self.n, dtype=np.int64)
             for j in np.flatnonzero(alert).tolist():
                 hw[j] = self._read_reg(self.ids[j], "Hardware Error Status")
-        expired = rec["wdog"] < 0 if "wdog" in names else self._none_expired
+        expired = rec["wdog"] < 0 if "wdog" in rec else self._none_expired
         return Feedback(
             watchdog_expired=expired,
             position_rad=self.codec.position_rad(rec["pos"]),

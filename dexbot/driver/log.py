@@ -7,8 +7,10 @@ File layout (little-endian):
     frames: [kind: u8][length: u32][payload]
         kind 1: one cycle, a record of `cycle_dtype(n)` (SI units, see below)
         kind 2: one event, UTF-8 JSON {"t_s", "cycle", "level", "kind", "message", ...}
-Every frame goes to the file in one unbuffered write, so a crash, a kill or an unplugged cable
-loses at most the cycle in progress; the reader reports a truncated last frame instead of
+Every frame is in the file (the kernel's page cache, through a shared memory map) when the
+call that writes it returns, without a system call per cycle, so a crash, a kill or an
+unplugged cable loses at most the cycle in progress; the reader reports a truncated last frame
+(or the zeros allocated past the last frame of a run that never closed its log) instead of
 failing. The file is created by the first frame: a run that never opened its port leaves no
 log. The last event of a complete log has kind "end": the run's status line (`message`), its
 `reason`, `exit_status`, `torque_off` and `stats`.
@@ -32,6 +34,7 @@ import enum
 import io
 import json
 import math
+import mmap
 import os
 import struct
 import time
@@ -48,6 +51,7 @@ MAGIC = b"DEXLOG1\n"
 KIND_CYCLE = 1
 KIND_EVENT = 2
 _FRAME = struct.Struct("<BI")
+_LENGTH = struct.Struct("<I")
 
 PHASES = ("probe", "ramp_in", "play", "ramp_out", "hold")
 PHASE_INDEX = {name: i for i, name in enumerate(PHASES)}
@@ -89,11 +93,23 @@ def cycle_dtype(n: int) -> np.dtype:
     )
 
 
-class CycleLog:
-    """Writes a playback log; each cycle and event is on disk when the call returns.
+CHUNK_BYTES = 1 << 20
+"""File space a log maps at a time [B] (about 1400 cycles of 16 servos); allocated on the disk
+(posix_fallocate) before it is mapped, so a full disk is an OSError there, never a SIGBUS."""
 
-    The file is created (and the header written) by the first `event` or `write_cycle`, so a
-    log that is never written leaves no file; `discard()` removes one that should not stay."""
+
+class CycleLog:
+    """Writes a playback log; each cycle and event is in the file when the call returns.
+
+    Frames go into a shared memory map of the file (the kernel's page cache): no system call
+    per cycle, and a crash, a kill or an unplugged cable still loses at most the frame in
+    progress, since the page cache belongs to the kernel, not to the process. A frame's kind
+    byte is written last, so a reader never takes a half-written frame for a whole one; the
+    file is mapped in chunks of CHUNK_BYTES allocated ahead (zeros past the last frame until
+    `close()`, which cuts the file to its frames and syncs it to the disk; a reader stops at
+    the first zero kind byte). The file is created (and the header written) by the first
+    `event` or `write_cycle`, so a log that is never written leaves no file; `discard()`
+    removes one that should not stay."""
 
     def __init__(self, path: str | Path, header: dict[str, Any]):
         self.path = Path(path)
@@ -109,6 +125,11 @@ class CycleLog:
         }
         self._fh: io.RawIOBase | None = None
         self._closed = False
+        self._map: mmap.mmap | None = None
+        self._map_base = 0  # file offset of the map's first byte
+        self._map_end = 0  # file offset just past the map
+        self._allocated = 0  # file bytes allocated on the disk
+        self._pos = 0  # file offset of the next frame
         self.cycles = 0
         self.t0 = time.perf_counter()
 
@@ -127,26 +148,58 @@ class CycleLog:
             raise ConfigError(f"log {self.path} is closed")
         if self._fh is None:
             self.path.parent.mkdir(parents=True, exist_ok=True)
-            self._fh = open(self.path, "wb", buffering=0)  # noqa: SIM115
+            self._fh = open(self.path, "wb+", buffering=0)  # noqa: SIM115
             head = json.dumps(self._header, default=_json_default).encode()
-            self._write_raw(self._fh, MAGIC + head + b"\n")
+            data = memoryview(MAGIC + head + b"\n")
+            while data:
+                written = self._fh.write(data)
+                if written is None:
+                    raise OSError(f"could not write to {self.path}")
+                data = data[written:]
+            self._pos = self._allocated = self._fh.tell()
         return self._fh
 
-    def _write_raw(self, fh: io.RawIOBase, data: bytes) -> None:
-        view = memoryview(data)
-        while view:
-            written = fh.write(view)
-            if written is None:
-                raise OSError(f"could not write to {self.path}")
-            view = view[written:]
+    def _room(self, size: int) -> tuple[mmap.mmap, int]:
+        """The map and the offset in it where the next `size` bytes go (mapping the next chunk
+        of the file, allocated first, when the current one is full)."""
+        fh = self._open()
+        if self._map is None or self._pos + size > self._map_end:
+            if self._map is not None:
+                self._map.close()
+                self._map = None
+            base = self._pos - self._pos % mmap.ALLOCATIONGRANULARITY
+            end = base + max(
+                CHUNK_BYTES, -(-(self._pos + size - base) // CHUNK_BYTES) * CHUNK_BYTES
+            )
+            if end > self._allocated:
+                _allocate(fh.fileno(), self._allocated, end - self._allocated)
+                self._allocated = end
+            self._map = mmap.mmap(fh.fileno(), end - base, flags=_MAP_FLAGS, offset=base)
+            self._map_base, self._map_end = base, end
+        return self._map, self._pos - self._map_base
 
-    def _write(self, data: bytes) -> None:
-        self._write_raw(self._open(), data)
+    def _frame(self, kind: int, payload: Any, size: int) -> None:
+        """Append one frame: length and payload first, the kind byte last."""
+        mm, off = self._room(_FRAME.size + size)
+        mm[off + _FRAME.size : off + _FRAME.size + size] = payload
+        _LENGTH.pack_into(mm, off + 1, size)
+        mm[off] = kind
+        self._pos += _FRAME.size + size
 
     def write_cycle(self) -> None:
         """Append the current `record`."""
-        payload = self._record.tobytes()
-        self._write(_FRAME.pack(KIND_CYCLE, len(payload)) + payload)
+        self.write_records(self._record.tobytes())
+
+    def write_records(self, data: Any) -> None:
+        """Append one cycle record given as its bytes (anything with the buffer protocol, e.g.
+        a row of a uint8 view of a record array)."""
+        size = self.dtype.itemsize
+        if memoryview(data).nbytes != size:
+            raise ConfigError(
+                f"log {self.path}: a cycle record of {memoryview(data).nbytes} bytes; expected "
+                f"{size}"
+            )
+        self._frame(KIND_CYCLE, data, size)
         self.cycles += 1
 
     def event(self, kind: str, message: str, level: str = "info", **data: Any) -> None:
@@ -160,13 +213,18 @@ class CycleLog:
             **data,
         }
         payload = json.dumps(entry, default=_json_default).encode()
-        self._write(_FRAME.pack(KIND_EVENT, len(payload)) + payload)
+        self._frame(KIND_EVENT, payload, len(payload))
 
     def close(self) -> None:
-        """Flush to the disk and close (nothing happens to a log never written)."""
+        """Cut the file to its frames, sync it to the disk and close (nothing happens to a log
+        never written)."""
         self._closed = True
+        if self._map is not None:
+            self._map.close()
+            self._map = None
         if self._fh is not None:
             try:
+                os.ftruncate(self._fh.fileno(), self._pos)
                 os.fsync(self._fh.fileno())
             finally:
                 self._fh.close()
@@ -184,6 +242,18 @@ class CycleLog:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+_MAP_FLAGS = mmap.MAP_SHARED | getattr(mmap, "MAP_POPULATE", 0)
+"""Shared with the page cache; populated when mapped (no page fault inside a cycle)."""
+
+
+def _allocate(fd: int, offset: int, length: int) -> None:
+    """Allocate file space on the disk (OSError, e.g. ENOSPC, if there is none)."""
+    if hasattr(os, "posix_fallocate"):
+        os.posix_fallocate(fd, offset, length)
+    else:  # no fallocate (macOS): a sparse extension
+        os.ftruncate(fd, offset + length)
 
 
 @dataclass
@@ -242,6 +312,10 @@ def read_log(path: str | Path) -> PlaybackLog:
             break
         kind, length = _FRAME.unpack_from(data, pos)
         start = pos + _FRAME.size
+        if kind == 0:  # space allocated ahead by a run that never closed its log
+            tail = data[pos:].rstrip(b"\0")
+            truncated = len(tail)  # a frame in progress (its kind byte comes last)
+            break
         if kind not in (KIND_CYCLE, KIND_EVENT):
             raise ConfigError(f"{path}: unknown frame kind {kind} at byte {pos}; expected 1 or 2")
         limit = dtype.itemsize if kind == KIND_CYCLE else MAX_EVENT_BYTES

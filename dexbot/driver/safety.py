@@ -458,8 +458,8 @@ class CommandLimiter:
             i_fast, i_same = self._zero_i, True
         else:
             i_fast = np.minimum(np.maximum(asked_i, self._ilo), self._ilim)
-            i_same = bool(np.array_equal(i_fast, asked_i))
-        if i_same and np.array_equal(q_fast, asked_q):
+            i_same = bool((i_fast == asked_i).all())  # NaN: not equal, the full path
+        if i_same and bool((q_fast == asked_q).all()):
             self._prev_q = q_fast
             self._prev_i = i_fast
             return LimiterResult(Command(q_fast, i_fast), self._none_limited, ())
