@@ -1,5 +1,20 @@
 """Live playback rate of `dexbot play` on the mock bus: 16 servos, wire timing at 4 Mbps.
 
+Two modes.
+
+`--side-by-side` (issue 18): one `dexbot mockbus --wire-timing` process started as a user would
+(`dexbot mockbus --wire-timing --link PTY`), then, alternating, at least two rounds each: a plain
+dynamixel-sdk client loop in the style of the LEAP Hand API (GroupSyncWrite of the 16 goal
+positions + GroupSyncRead of position, velocity and current, free-running) and `dexbot play` of a
+bundled plan (drag_box_light, planned once with `dexbot plan`) on the same port, as a user would
+run it (`--port PTY`; a Bus Watchdog of 1000 ms and a 250 ms packet timeout, as `--sim` uses for
+a mock bus on a shared machine). Printed per round and on average: the plain loop's rate, the
+streamed rate of dexbot's play phase, each against its wire limit, the play phase's p99 period
+against nominal and the communication errors; last line: play_vs_sdk_loop_ratio=<dexbot's
+sustained streamed rate / the plain loop's> (goal ≥ 1.5, p99 within 20 % of nominal, no
+communication errors).
+
+Without it (the driver's own set-up):
 The mock bus runs as `dexbot mockbus --wire-timing` in its own process (LEAP Hand, real-time
 MuJoCo physics, byte times at 4 Mbps and each servo's Return Delay Time); the driver plays a
 synthetic 4 s trajectory through dynamixel-sdk exactly as `dexbot play --sim` does (probe, ramp
@@ -11,12 +26,16 @@ beside the goal (≥ 500 Hz sustained, p99 period within 20 % of nominal) and th
 2 ms (the probe's own overhead; the test suite checks the probe on a simulated clock). Last line:
 play_rate_hz=<achieved rate>.
 
-    /work/venv/bin/python benchmarks/bench_play.py [--rate HZ] [--seconds S]
+    .venv/bin/python benchmarks/bench_play.py [--rate HZ] [--seconds S]
+    .venv/bin/python benchmarks/bench_play.py --side-by-side [--rounds N] [--loop-seconds S]
 """
 
 from __future__ import annotations
 
 import argparse
+import os
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -53,7 +72,14 @@ def main() -> None:
     ap.add_argument("--rate", type=float, default=None, help="stream rate [Hz] (default: probed)")
     ap.add_argument("--seconds", type=float, default=4.0, help="trajectory length [s]")
     ap.add_argument("--spin-ms", type=float, default=0.1, help="busy-wait before deadlines [ms]")
+    ap.add_argument("--side-by-side", action="store_true", help="plain SDK loop vs dexbot play")
+    ap.add_argument("--rounds", type=int, default=2, help="rounds of each (side by side)")
+    ap.add_argument("--loop-seconds", type=float, default=4.0, help="plain loop per round [s]")
+    ap.add_argument("--plan", type=Path, help="plan to play (default: drag_box_light, planned)")
     args = ap.parse_args()
+    if args.side_by_side:
+        side_by_side(args)
+        return
     hand = Hand.load("leap_hand")
     arrays = synthetic_plan(hand, args.seconds)
     model = TorqueModel.for_hand(hand, TorqueMode.CURRENT_POSITION)
@@ -124,7 +150,7 @@ def main() -> None:
     )
     print(
         f"probe on a logic bus with 2 ms cycles (wall time): {fake_probe(hand, arrays):.0f} Hz "
-        f"(ideal 1 / (1.3 × 2 ms) = 385 Hz)"
+        f"(ideal 0.85 / 2 ms = 425 Hz, floored to 10 Hz: 420 Hz)"
     )
     print(f"play_rate_hz={achieved:.1f}")
 
@@ -141,6 +167,168 @@ def fake_probe(hand: Hand, arrays: tuple[np.ndarray, ...]) -> float:
     config = PlaybackConfig(progress=False, ramp_speed_rad_s=5.0, ramp_min_s=0.02, hold_s=0.02)
     model = TorqueModel.for_hand(hand, TorqueMode.CURRENT_POSITION)
     return Player(bus, hand, model, config).play(t, q, qd, u).rate_hz
+
+
+# ---------------------------------------------------------------------------------------------
+# Side by side: the plain dynamixel-sdk loop and `dexbot play`, on one `dexbot mockbus`
+# ---------------------------------------------------------------------------------------------
+DEXBOT = [sys.executable, "-m", "dexbot.cli"]
+GOAL_RATIO = 1.5
+
+
+def sdk_loop(port_path: str, ids: list[int], seconds: float) -> dict[str, float]:
+    """The simplest client: GroupSyncWrite of every goal position + GroupSyncRead of present
+    position, velocity and current (10 bytes at 126), free-running for `seconds` [s] (the LEAP
+    Hand API's loop, holding the present pose). Rate [Hz], period p99 [s], comm errors."""
+    from dynamixel_sdk import (
+        COMM_SUCCESS,
+        GroupSyncRead,
+        GroupSyncWrite,
+        PacketHandler,
+        PortHandler,
+    )
+
+    port, ph = PortHandler(port_path), PacketHandler(2.0)
+    port.openPort()
+    port.setBaudRate(4_000_000)
+    try:
+        goal = {}
+        for i in ids:
+            ph.write1ByteTxRx(port, i, 98, 0)  # Bus Watchdog off (a run may have left it on)
+            goal[i], _, _ = ph.read4ByteTxRx(port, i, 132)
+            ph.write1ByteTxRx(port, i, 64, 1)
+        write = GroupSyncWrite(port, ph, 116, 4)
+        read = GroupSyncRead(port, ph, 126, 10)
+        for i in ids:
+            read.addParam(i)
+        errors = 0
+        stamps = []
+        end = time.perf_counter() + seconds
+        while time.perf_counter() < end:
+            write.clearParam()
+            for i in ids:
+                g = goal[i]
+                write.addParam(i, [g & 0xFF, (g >> 8) & 0xFF, (g >> 16) & 0xFF, (g >> 24) & 0xFF])
+            write.txPacket()
+            if read.txRxPacket() != COMM_SUCCESS:
+                errors += 1
+            for i in ids:
+                read.getData(i, 132, 4), read.getData(i, 128, 4), read.getData(i, 126, 2)
+            stamps.append(time.perf_counter())
+        for i in ids:
+            ph.write1ByteTxRx(port, i, 64, 0)
+    finally:
+        port.closePort()
+    periods = np.diff(stamps)
+    return {
+        "rate_hz": (len(stamps) - 1) / (stamps[-1] - stamps[0]),
+        "p99_s": float(np.percentile(periods, 99)),
+        "errors": float(errors),
+        "cycles": float(len(stamps)),
+    }
+
+
+def dexbot_play(plan: Path, port: str, log: Path) -> dict[str, float]:
+    """`dexbot play PLAN --port PORT`, as a user runs it; its play phase from the log."""
+    cmd = [*DEXBOT, "play", str(plan), "--port", port, "--no-progress", "--log", str(log)]
+    cmd += ["--watchdog-ms", "1000", "--packet-timeout-ms", "250"]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    run = read_log(log)
+    play = run.cycles[run.cycles["phase"] == PHASE_INDEX["play"]]
+    rate_event = next((e for e in run.events if e.get("kind") == "rate"), {})
+    stream = next((e for e in run.events if e.get("kind") == "stream"), {})
+    nominal = 1.0 / float(stream.get("rate_hz", float("nan")))
+    st = period_stats(play["period_s"][1:])
+    end = run.end or {}
+    stats = end.get("stats", {})
+    return {
+        "rate_hz": (len(play) - 1) / float(play["t_s"][-1] - play["t_s"][0]),
+        "nominal_s": nominal,
+        "p99_s": st["p99"],
+        "errors": float(stats.get("cycles_without_readback", -1)),
+        "misses": float(stats.get("deadline_misses", -1)),
+        "cycles": float(len(play)),
+        "exit": float(proc.returncode),
+        "probe": rate_event.get("message", "(rate given)"),
+        "busy_p50_s": float(np.percentile(play["busy_s"], 50)),
+    }
+
+
+def side_by_side(args: argparse.Namespace) -> None:
+    hand = Hand.load("leap_hand")
+    env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "osmesa")}
+    print(f"machine: {os.cpu_count()} cores, load average {os.getloadavg()[0]:.2f} at start")
+    with tempfile.TemporaryDirectory() as tmp:
+        plan = args.plan
+        if plan is None:
+            plan = Path(tmp) / "drag_box_light.npz"
+            subprocess.run(
+                [*DEXBOT, "plan", "drag_box_light", "-o", str(plan), "--quiet"],
+                check=True,
+                env=env,
+                capture_output=True,
+                timeout=900,
+            )
+        link = Path(tmp) / "tty"
+        mock = subprocess.Popen(
+            [*DEXBOT, "mockbus", "--hand", "leap_hand", "--wire-timing", "--link", str(link)],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.DEVNULL,
+            text=True,
+            env=env,
+        )
+        try:
+            assert mock.stdout is not None
+            mock.stdout.readline()  # the pty's path, once it is up
+            port = str(link)
+            loops, plays = [], []
+            for r in range(args.rounds):
+                loop = sdk_loop(port, list(hand.servo_ids), args.loop_seconds)
+                loops.append(loop)
+                print(
+                    f"round {r + 1}: plain SDK loop {loop['rate_hz']:.0f} Hz over "
+                    f"{loop['cycles']:.0f} cycles, p99 period {loop['p99_s'] * 1e3:.2f} ms, "
+                    f"{loop['errors']:.0f} comm errors"
+                )
+                played = dexbot_play(plan, port, Path(tmp) / f"round{r}.playlog")
+                plays.append(played)
+                p99_rel = (played["p99_s"] - played["nominal_s"]) / played["nominal_s"]
+                print(
+                    f"round {r + 1}: dexbot play {played['rate_hz']:.0f} Hz streamed (nominal "
+                    f"{1 / played['nominal_s']:.0f} Hz) over {played['cycles']:.0f} cycles, p99 "
+                    f"period {played['p99_s'] * 1e3:.2f} ms ({p99_rel:+.0%} of nominal), "
+                    f"{played['misses']:.0f} deadline misses, {played['errors']:.0f} comm "
+                    f"errors, work p50 {played['busy_p50_s'] * 1e3:.2f} ms, exit "
+                    f"{played['exit']:.0f}; {played['probe']}"
+                )
+        finally:
+            mock.terminate()
+            mock.wait(timeout=10)
+    n = hand.n_joints
+    ours = SdkBus(hand, SdkBusConfig(port="/dev/null"))
+    wire_ours = ours.wire_time()
+    wire_loop = (14 + n * 5 + 14 + n + n * (11 + 10)) * 10 / 4_000_000  # write + request + replies
+    loop_rate = float(np.mean([x["rate_hz"] for x in loops]))
+    play_rate = float(np.mean([x["rate_hz"] for x in plays]))
+    worst_p99 = max((x["p99_s"] - x["nominal_s"]) / x["nominal_s"] for x in plays)
+    errors = sum(x["errors"] for x in plays)
+    print(
+        f"plain SDK loop: {loop_rate:.0f} Hz = {loop_rate * wire_loop:.0%} of its wire limit "
+        f"{1 / wire_loop:.0f} Hz (sync write 94 B, request 30 B, 16 status packets 336 B)"
+    )
+    print(
+        f"dexbot play: {play_rate:.0f} Hz = {play_rate * wire_ours:.0%} of its wire limit "
+        f"{1 / wire_ours:.0f} Hz (sync write {14 + n * (1 + ours.write_length)} B, request "
+        f"{14 + n} B, fast reply {8 + n * (ours.read_length + 4)} B); worst p99 period "
+        f"{worst_p99:+.0%} of nominal; {errors:.0f} comm errors"
+    )
+    ratio = play_rate / loop_rate
+    ok = ratio >= GOAL_RATIO and worst_p99 <= GOAL_P99 and errors == 0
+    print(
+        f"goal (ratio ≥ {GOAL_RATIO}, p99 within {GOAL_P99:.0%}, no comm errors): "
+        f"{'met' if ok else 'NOT met'}; load average {os.getloadavg()[0]:.2f} at the end"
+    )
+    print(f"play_vs_sdk_loop_ratio={ratio:.2f}")
 
 
 if __name__ == "__main__":

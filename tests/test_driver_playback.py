@@ -445,7 +445,8 @@ def test_an_unexpected_error_still_ends_in_torque_off(leap_hand, tmp_path):
 
 def test_the_rate_is_probed_on_the_bus(leap_hand, tmp_path):
     """On a simulated clock (a bus whose cycle takes 2 ms of it): 1000 Hz fails, the next
-    trial runs at 1 / (1.3 · 2 ms) floored to 10 Hz, 380 Hz, passes and ends the search.
+    trial runs at work_fraction / p99 = 0.85 / 2 ms floored to 10 Hz, 420 Hz, passes and ends
+    the search.
     Exact, whatever the machine's speed (rates measured in wall time are benchmarks')."""
     clock = SimulatedClock()
 
@@ -458,14 +459,14 @@ def test_the_rate_is_probed_on_the_bus(leap_hand, tmp_path):
         leap_hand, tmp_path, bus, config=fast_config(rate_hz=None, spin_s=0.0), clock=clock
     )
     assert result.ok, result.status_line()
-    assert result.rate_hz == 380.0
+    assert result.rate_hz == 420.0
     probe = [e for e in log.events if e["kind"] == "rate"]
     assert probe[0]["message"] == (
-        "probed holding still: 1000 Hz too fast (p95 2.00 ms); 380 Hz ok (p95 2.00 ms) → "
-        "stream rate 380 Hz"
+        "probed holding still: 1000 Hz too fast (p99 2.00 ms, 100 missed); 420 Hz ok (p99 "
+        "2.00 ms) → stream rate 420 Hz"
     )
     assert result.deadline_misses == 0
-    assert result.period_p50_s == pytest.approx(1 / 380, rel=1e-6)
+    assert result.period_p50_s == pytest.approx(1 / 420, rel=1e-6)
 
 
 def test_a_rate_too_low_for_the_bus_watchdog_is_refused(leap_hand, tmp_path):

@@ -52,16 +52,36 @@ def test_the_limiter_never_lets_a_goal_out(mode, period, start, commands):
         prev = out.position_rad
 
 
-@settings(max_examples=100, deadline=None)
-@given(mode=MODES, commands=st.lists(st.tuples(vec(), vec()), min_size=1, max_size=6))
+def _near(fraction: float):
+    """Vectors mostly inside the limits: positions near zero, currents in [−limit, limit]."""
+    return st.one_of(vec(), vec(st.floats(-fraction, fraction)))
+
+
+@settings(max_examples=150, deadline=None)
+@given(
+    mode=MODES,
+    commands=st.lists(st.tuples(_near(0.02), _near(0.3)), min_size=1, max_size=6),
+)
 def test_stop_mode_raises_instead_of_sending(mode, commands):
-    limiter = CommandLimiter(LIM, mode, 0.002, LimitAction.STOP)
-    limiter.reset(np.zeros(N))
+    """In stop mode a goal is never changed: a command a clamping limiter (in the same state)
+    would send unchanged goes out exactly as asked; any command it would limit raises
+    SafetyError instead, and nothing is sent. (With the raise disabled, the limited command
+    would come back clamped and the test fails.)"""
+    stop = CommandLimiter(LIM, mode, 0.002, LimitAction.STOP)
+    clamp = CommandLimiter(LIM, mode, 0.002, LimitAction.CLAMP)
+    stop.reset(np.zeros(N))
+    clamp.reset(np.zeros(N))
     for q, i in commands:
-        try:
-            out = limiter.apply(Command(q, i)).command
-        except SafetyError:
+        cmd = Command(q, i)
+        if clamp.apply(cmd).limited.any():
+            with pytest.raises(SafetyError, match="--on-limit stop"):
+                stop.apply(cmd)
             return
+        out = stop.apply(cmd).command
+        if mode.writes_position:
+            np.testing.assert_array_equal(out.position_rad, q)
+        if mode.writes_current:
+            np.testing.assert_array_equal(out.current_A, i)
         check_command(out, LIM, mode)
 
 

@@ -26,6 +26,7 @@ from dexbot.bus.sdk_bus import SdkBus, SdkBusConfig
 from dexbot.driver.interrupts import deferred, trace_phase
 from dexbot.driver.playback import (
     END_ACTIONS,
+    OVERRUN_ACTIONS,
     REST_POSES,
     PlaybackConfig,
     PlaybackResult,
@@ -171,6 +172,13 @@ def configure(parser: argparse.ArgumentParser) -> None:
         default=5,
         help="consecutive communication errors before the safe stop (default 5)",
     )
+    parser.add_argument(
+        "--on-overrun",
+        choices=OVERRUN_ACTIONS,
+        default="warn",
+        help="when more than 1 %% of the cycles of a window of 500 miss their deadline: say so "
+        "and play on (default), or stop (the --on-fault action, then torque off)",
+    )
     parser.add_argument("--log", type=Path, help="log file (default: <trajectory>.<time>.playlog)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
@@ -184,6 +192,7 @@ def _config(args: argparse.Namespace) -> PlaybackConfig:
             tracking_error_rad=args.tracking_limit, max_temperature_C=args.max_temperature
         ),
         max_consecutive_comm_errors=args.comm_errors,
+        on_overrun=args.on_overrun,
         end=args.end,
         on_fault=args.on_fault,
         rest=args.rest,

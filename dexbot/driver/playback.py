@@ -1,22 +1,30 @@
-"""Live playback: stream a validated trajectory to a `Bus` at a fixed rate, and end safely.
+"""Live playback: stream targets to a `Bus` at a fixed rate through the safety layer, and end
+safely.
 
-Sequence (`Player.play`): connect (open the port, ping, model check, configuration read back;
-torque off) → read the present pose, refuse if it is outside the limits → resample the plan and
-check the resulting goals (refuse in stop mode) → write the present pose as the goal, torque on
-→ unless the rate is given, probe the highest rate the bus sustains while holding still, and
-resample at it → ramp (minimum jerk, ≤ ramp_speed_rad_s) to the first frame → one cycle per
-sample (wait for the deadline → read → checks → limiter → write → log) → the end action →
-torque off, confirmed by reading Torque Enable back. A stream rate must give at least 3 cycles
-per Bus Watchdog time. The read-back checks run on every cycle until torque is off.
+Targets come from a `TargetSource` (`dexbot.driver.source`): a planned trajectory resampled at
+the stream rate (`Player.play`), or a live source (`Player.run`). Everything else is the same for
+every source: one cycle implementation (read → read-back checks → realise → limiter → write →
+log), the communication budget, the deadline-miss budget, signals and the safe end.
+
+Sequence (`Player.run`): connect (open the port, ping, model check, configuration read back;
+torque off) → read the present pose, refuse if it is outside the limits → start the source at
+the stream rate and check its goals where they are known in advance (refuse in stop mode) →
+write the present pose as the goal, torque on → unless the rate is given, probe the highest rate
+the bus sustains while holding still (`Player._probe_rate`), and restart the source at it → ramp
+(minimum jerk, ≤ ramp_speed_rad_s) to the source's first target → one cycle per target (wait
+for the deadline → read → checks → limiter → write → log) → the end action → torque off,
+confirmed by reading Torque Enable back. A stream rate must give at least 3 cycles per Bus
+Watchdog time. The read-back checks run on every cycle until torque is off.
 
 Exits:
-- the plan played to its end: the `end` action ("rest": ramp to the rest pose, then hold it for
-  hold_s; "hold": hold the last frame for hold_s);
+- the source finished: the `end` action ("rest": ramp to the rest pose, then hold it for
+  hold_s; "hold": hold the last target for hold_s);
 - a signal (SIGINT, SIGTERM, SIGHUP; `dexbot.driver.interrupts`): before the ramp-in starts
   (connect, configuration, torque on, rate probe) the hand has not moved: torque off at once
   (torque is never switched on after a signal); from the ramp-in on, the cycle in flight
   completes, then the `end` action;
-- a read-back or limit fault: the `on_fault` action ("hold": hold where the hand is; "rest");
+- a read-back or limit fault (or, with on_overrun "stop", the deadline-miss budget exceeded):
+  the `on_fault` action ("hold": hold where the hand is; "rest");
 - a communication fault (budget exhausted, port vanished) or an expired Bus Watchdog: torque off
   at once.
 The safe end (the end action) cannot be interrupted: further signals are logged and ignored. A
@@ -28,8 +36,8 @@ confirmed. The result, the log's end record and the exit status come from the sa
 from __future__ import annotations
 
 import contextlib
+import enum
 import math
-import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -37,6 +45,7 @@ from typing import Any
 import numpy as np
 
 from dexbot.bus.base import Bus, Command, Feedback, FloatArray, TorqueMode
+from dexbot.driver.clock import Clock, Deadlines, MissBudget, SimulatedClock, WallClock
 from dexbot.driver.interrupts import deferred, received, signal_name, trace_phase
 from dexbot.driver.interrupts import exit_status as signal_exit_status
 from dexbot.driver.log import (
@@ -48,6 +57,7 @@ from dexbot.driver.log import (
     RunStats,
     cycle_dtype,
 )
+from dexbot.driver.resample import min_jerk_ramp, resample
 from dexbot.driver.safety import (
     CommandLimiter,
     CommBudget,
@@ -61,6 +71,7 @@ from dexbot.driver.safety import (
     WatchdogExpiredError,
     validate_stream,
 )
+from dexbot.driver.source import Target, TargetSource, TrajectorySource
 from dexbot.driver.torque import TorqueModel
 from dexbot.errors import (
     BusError,
@@ -71,11 +82,53 @@ from dexbot.errors import (
     ServoFaultError,
 )
 
-END_ACTIONS = ("rest", "hold")
-REST_POSES = ("start", "zero", "first")
-MAX_STREAM_BYTES = 512 * 2**20
-"""Memory the resampled plan may take [B] (about 7 float arrays of cycles × joints): a 10-minute
-plan at 1 kHz on 16 joints. A longer one is refused before torque on (lower the rate)."""
+__all__ = [
+    "END_ACTIONS",
+    "REST_POSES",
+    "Clock",
+    "EndAction",
+    "PlaybackConfig",
+    "PlaybackResult",
+    "Player",
+    "SimulatedClock",
+    "WallClock",
+    "min_jerk_ramp",
+    "resample",
+]
+
+
+class _Choice(str, enum.Enum):
+    """A string-valued choice that prints as its value (enum.StrEnum is Python ≥ 3.11)."""
+
+    def __str__(self) -> str:
+        return str(self.value)
+
+    def __format__(self, spec: str) -> str:
+        return format(str(self.value), spec)
+
+
+class EndAction(_Choice):
+    """What the hand does at the end of a stream, on a signal or after a fault (then torque
+    off): ramp to the rest pose and hold it, hold where it is, or (internal: a communication
+    fault, an expired watchdog, a hand that never moved) torque off at once."""
+
+    REST = "rest"
+    HOLD = "hold"
+    OFF = "off"
+
+
+class RestPose(_Choice):
+    """The rest pose of EndAction.REST: where the hand started, all zeros, or the first target."""
+
+    START = "start"
+    ZERO = "zero"
+    FIRST = "first"
+
+
+END_ACTIONS = (EndAction.REST.value, EndAction.HOLD.value)
+"""The end actions a user may choose."""
+REST_POSES = tuple(p.value for p in RestPose)
+OVERRUN_ACTIONS = ("warn", "stop")
 EXIT_FAULT = 2
 """Exit status of a run that did not complete (refused, fault, torque off not confirmed)."""
 STATS_BATCH = 256
@@ -87,13 +140,19 @@ class PlaybackConfig:
     """Playback settings (SI units).
 
     rate_hz: stream rate [Hz]; None picks the highest the bus sustains, at most max_rate_hz
-        (`Player._probe_rate`: paced trials holding still, the period ≥ rate_margin × the 95th
-        percentile of a cycle's work).
+        (`Player._probe_rate`: trials of probe_cycles paced cycles holding still; a trial passes
+        when the work_percentile-th percentile of a cycle's work is ≤ work_fraction × the
+        period and its deadline misses are within the miss budget).
+    miss_budget: the deadline misses allowed, as a fraction of the cycles of every window of
+        miss_window cycles (at least one per window), checked during the whole run; on_overrun:
+        "warn" (a note, once, and the count in the result) or "stop" (a fault: the on_fault
+        action, then torque off) when a window goes over it.
     on_limit: clamp or stop on a goal outside the limits; step_factor: allowed goal step per
         cycle as a fraction of velocity limit × period, in (0, 1] (1: a goal never moves faster
         than the joint's velocity limit).
-    end / on_fault: "rest" (ramp to the `rest` pose: "start" = where the hand was, "zero",
-        "first" = the first frame) or "hold" (hold for hold_s [s]), then torque off.
+    end / on_fault: EndAction.REST (ramp to the `rest` pose: "start" = where the hand was,
+        "zero", "first" = the first target) or EndAction.HOLD (hold for hold_s [s]), then torque
+        off; the strings "rest" and "hold" are taken too.
     ramp_speed_rad_s [rad/s]: peak joint speed of the ramps (in and out), ramp_min_s [s].
     start_tolerance_rad [rad]: how far outside its limits a joint may start (else refuse).
     spin_s [s]: busy-wait before each deadline for timing precision (0: sleep only).
@@ -103,16 +162,20 @@ class PlaybackConfig:
 
     rate_hz: float | None = None
     max_rate_hz: float = 1000.0
-    rate_margin: float = 1.3
-    probe_cycles: int = 50
+    probe_cycles: int = 100
+    work_percentile: float = 99.0
+    work_fraction: float = 0.85
+    miss_budget: float = 0.01
+    miss_window: int = 500
+    on_overrun: str = "warn"
     on_limit: LimitAction = LimitAction.CLAMP
     step_factor: float = 1.0
     readback: ReadbackLimits = field(default_factory=ReadbackLimits)
     max_consecutive_comm_errors: int = 5
     max_comm_errors: int = 50
-    end: str = "rest"
-    on_fault: str = "hold"
-    rest: str = "start"
+    end: EndAction | str = EndAction.REST
+    on_fault: EndAction | str = EndAction.HOLD
+    rest: RestPose | str = RestPose.START
     hold_s: float = 0.3
     ramp_speed_rad_s: float = 0.5
     ramp_min_s: float = 0.3
@@ -122,11 +185,30 @@ class PlaybackConfig:
     realtime: bool = True
 
     def __post_init__(self) -> None:
-        for key, allowed in (("end", END_ACTIONS), ("on_fault", END_ACTIONS), ("rest", REST_POSES)):
-            if getattr(self, key) not in allowed:
-                raise ConfigError(
-                    f"PlaybackConfig.{key}={getattr(self, key)!r}; expected one of {allowed}"
-                )
+        kinds: tuple[tuple[str, type[enum.Enum], tuple[str, ...]], ...] = (
+            ("end", EndAction, END_ACTIONS),
+            ("on_fault", EndAction, END_ACTIONS),
+            ("rest", RestPose, REST_POSES),
+        )
+        for key, kind, allowed in kinds:
+            value = getattr(self, key)
+            if value not in allowed:
+                raise ConfigError(f"PlaybackConfig.{key}={value!r}; expected one of {allowed}")
+            object.__setattr__(self, key, kind(value))
+        if self.on_overrun not in OVERRUN_ACTIONS:
+            raise ConfigError(
+                f"PlaybackConfig.on_overrun={self.on_overrun!r}; expected one of {OVERRUN_ACTIONS}"
+            )
+        if not (0 < self.work_fraction <= 1 and 50 <= self.work_percentile <= 100):
+            raise ConfigError(
+                f"work_fraction={self.work_fraction}, work_percentile={self.work_percentile}; "
+                "expected 0 < fraction ≤ 1 and a percentile in [50, 100]"
+            )
+        if not (0 <= self.miss_budget < 1 and self.miss_window >= 10 and self.probe_cycles >= 10):
+            raise ConfigError(
+                f"miss_budget={self.miss_budget}, miss_window={self.miss_window}, probe_cycles="
+                f"{self.probe_cycles}; expected 0 ≤ budget < 1, a window ≥ 10 and ≥ 10 cycles"
+            )
         if self.rate_hz is not None and not 0 < self.rate_hz <= 10_000:
             raise ConfigError(f"rate_hz={self.rate_hz}; expected 0 < rate ≤ 10000 Hz")
         if not 0 < self.max_rate_hz <= 10_000:
@@ -210,161 +292,17 @@ class PlaybackResult:
         return f"{self.reason}: {self.message}; {state}"
 
 
-def resample(
-    t: FloatArray, q: FloatArray, qd: FloatArray, u: FloatArray, rate_hz: float
-) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
-    """Linear resampling of (q [rad], q̇ [rad/s], u [N·m]) at `rate_hz` from t[0] to t[-1].
-
-    Linear interpolation never leaves the interval spanned by neighbouring frames, so a plan
-    within its limits stays within them, and its speed never exceeds the plan's own.
-    """
-    F = len(t)
-    if F == 1:
-        return t.copy(), q.copy(), qd.copy(), u.copy()
-    period = 1.0 / rate_hz
-    K = math.floor((t[-1] - t[0]) / period + 1e-9) + 1
-    ts = t[0] + np.arange(K) * period
-    if ts[-1] < t[-1] - 1e-12:
-        ts = np.append(ts, t[-1])
-    idx = np.clip(np.searchsorted(t, ts, side="right") - 1, 0, F - 2)
-    w = ((ts - t[idx]) / (t[idx + 1] - t[idx]))[:, None]
-    w = np.clip(w, 0.0, 1.0)
-
-    def lerp(a: FloatArray) -> FloatArray:
-        return np.asarray(a[idx] + w * (a[idx + 1] - a[idx]), dtype=float)
-
-    return ts, lerp(q), lerp(qd), lerp(u)
-
-
-def min_jerk_ramp(
-    q_from: FloatArray, q_to: FloatArray, speed_rad_s: FloatArray, rate_hz: float, min_s: float
-) -> tuple[FloatArray, FloatArray]:
-    """Samples (K, n) after q_from up to q_to with peak speed ≤ speed_rad_s [rad/s] per joint,
-    and the progress s (K,) in (0, 1] of each.
-
-    Minimum-jerk profile s(τ) = 10τ³ − 15τ⁴ + 6τ⁵, whose peak speed is 1.875 · Δq / T.
-    """
-    if not (math.isfinite(rate_hz) and rate_hz > 0):
-        raise SafetyError(f"min_jerk_ramp: expected a finite rate > 0 Hz, found {rate_hz}")
-    dq = np.asarray(q_to, dtype=float) - np.asarray(q_from, dtype=float)
-    if not np.all(np.isfinite(dq)):
-        raise SafetyError(f"min_jerk_ramp: non-finite start or end pose ({q_from} → {q_to})")
-    T = max(min_s, float(np.max(1.875 * np.abs(dq) / speed_rad_s)) if dq.size else 0.0)
-    K = max(1, math.ceil(T * rate_hz))
-    tau = np.arange(1, K + 1) / K
-    s = 10 * tau**3 - 15 * tau**4 + 6 * tau**5
-    return np.asarray(q_from + s[:, None] * dq, dtype=float), s
+class DeadlineOverrunError(SafetyError):
+    """The deadline-miss budget was exceeded with on_overrun "stop"."""
 
 
 class _InterruptedError(Exception):
     """A signal was received (internal: turned into the safe end)."""
 
 
-# ---------------------------------------------------------------------------------------------
-# Clocks and deadlines
-# ---------------------------------------------------------------------------------------------
-class Clock:
-    """The time base of playback: the wall clock, or a simulated one (tests, lock-step)."""
-
-    def now(self) -> float:
-        """The time [s]."""
-        raise NotImplementedError
-
-    def sleep_until(self, t: float) -> None:
-        """Return at time `t` [s] (at once if it has passed)."""
-        raise NotImplementedError
-
-
-class WallClock(Clock):
-    """time.perf_counter, with sleeps that end on time: sleep, then spin the last `spin_s` [s]
-    (Linux is asked for 1 µs of timer slack, default 50 µs)."""
-
-    def __init__(self, spin_s: float = 0.0001):
-        self.spin_s = spin_s
-        _fine_timer_slack()
-
-    def now(self) -> float:
-        return time.perf_counter()
-
-    def sleep_until(self, t: float) -> None:
-        delay = t - time.perf_counter()
-        if delay > self.spin_s:
-            time.sleep(delay - self.spin_s)
-        while time.perf_counter() < t:
-            pass
-
-
-class SimulatedClock(Clock):
-    """A clock that moves only when told (`advance`) or when slept on: playback timed on it
-    does not depend on how fast the machine is."""
-
-    def __init__(self, t0: float = 0.0):
-        self.t = float(t0)
-
-    def now(self) -> float:
-        return self.t
-
-    def advance(self, seconds: float) -> None:
-        self.t += float(seconds)
-
-    def sleep_until(self, t: float) -> None:
-        self.t = max(self.t, float(t))
-
-
-def _fine_timer_slack() -> None:
-    """Ask Linux for 1 µs of timer slack (default 50 µs) so that sleeps end on time; a no-op
-    where prctl is unavailable (the deadline loop then spins a little longer)."""
-    try:
-        import ctypes
-
-        libc = ctypes.CDLL(None, use_errno=True)
-        libc.prctl(29, 1000, 0, 0, 0)  # PR_SET_TIMERSLACK [ns]
-    except (OSError, AttributeError):
-        return
-
-
-class _Timing:
-    """Fixed-rate deadlines on a clock: wait until each cycle's start."""
-
-    def __init__(self, clock: Clock, realtime: bool = True):
-        self.clock = clock
-        self.realtime = realtime
-        self.period_s: float | None = None
-        self._next: float | None = None
-        self.last_start: float | None = None
-
-    def set_period(self, period_s: float | None) -> None:
-        self.period_s = period_s
-        self._next = None
-
-    def wait(self) -> tuple[float, float]:
-        """Block until the next deadline; (start time, period since the previous start) [s]."""
-        if self.realtime and self.period_s is not None and self._next is not None:
-            self.clock.sleep_until(self._next)
-        now = self.clock.now()
-        if self._next is None:
-            self._next = now
-        period = now - self.last_start if self.last_start is not None else float("nan")
-        self.last_start = now
-        return now, period
-
-    def done(self, end: float) -> bool:
-        """Close the cycle that ends at `end`; True if it missed its deadline."""
-        if self.period_s is None or self._next is None or not self.realtime:
-            return False
-        deadline = self._next + self.period_s
-        miss = end > deadline
-        self._next = deadline
-        if self._next < end:  # late: re-anchor, never burst to catch up
-            self._next = end
-        return miss
-
-
-# ---------------------------------------------------------------------------------------------
-# The player
-# ---------------------------------------------------------------------------------------------
 class Player:
-    """Plays one trajectory on one bus (see the module docstring for the sequence).
+    """Streams one source's targets (`run`), or one trajectory (`play`), on one bus (see the
+    module docstring for the sequence).
 
     `phase` is the stage playback is in: "connect", "configure" (and the bus's own stages),
     "torque_on", then the cycle phases of the log ("probe", "ramp_in", "play", "ramp_out",
@@ -392,18 +330,24 @@ class Player:
         self.names = list(hand.joint_names)
         self.limits = hand.limits
         self.clock = clock or WallClock(self.config.spin_s)
-        self.timing = _Timing(self.clock, self.config.realtime)
+        self.timing = Deadlines(self.clock, self.config.realtime)
+        self.misses = MissBudget(self.config.miss_budget, self.config.miss_window)
         self.monitor = FeedbackMonitor(hand, self.config.readback)
         self.budget = CommBudget(
             self.config.max_consecutive_comm_errors, self.config.max_comm_errors
         )
         self.stats = RunStats(self.names)
         n = len(self.names)
-        self._rec = log.record if log is not None else np.zeros((), dtype=cycle_dtype(n))
-        # Records wait here for `stats` in batches (RunStats is vectorised; per cycle it would
-        # cost more than the rest of the cycle): the numbers are the same either way.
-        self._batch = np.zeros(STATS_BATCH, dtype=self._rec.dtype)
+        dtype = log.dtype if log is not None else cycle_dtype(n)
+        # Each cycle's record is filled in place in a row of this batch (through field views
+        # made once) and handed to the log as bytes; the batch goes to `stats` when full
+        # (RunStats is vectorised; per cycle it would cost more than the rest of the cycle).
+        self._batch = np.zeros(STATS_BATCH, dtype=dtype)
+        self._batch_bytes = self._batch.view(np.uint8).reshape(STATS_BATCH, dtype.itemsize)
+        self._fields = {name: self._batch[name] for name in dtype.names or ()}
         self._batched = 0
+        self._last_flags = 0
+        self._hw_clip = np.zeros(n, dtype=np.int64)
         self.limiter: CommandLimiter | None = None
         self.fb: Feedback | None = None
         self.rate_hz = float("nan")
@@ -425,7 +369,7 @@ class Player:
         self._ref_q = np.zeros(n)  # the reference (planned q, u) behind the last goal
         self._ref_u = np.zeros(n)
         self._track_ref: FloatArray | None = None  # the planned pose of the goals in force
-        self._q_first = np.zeros(n)
+        self._q_first: FloatArray | None = None  # the source's first target (rest "first")
 
     # -- events -----------------------------------------------------------------------------
     def _event(self, kind: str, message: str, level: str = "info", **data: Any) -> None:
@@ -547,6 +491,8 @@ class Player:
         self._last_work_s = end - start
         miss = self.timing.done(end)
         self._record(t_plan, start, period, end - start, q_ref, track_ref, res, fb, miss)
+        if self.phase != "probe" and self.misses.add(miss) and fault is None:
+            fault = self._overrun()
         self.cycles += 1
         if self.phase == "play":
             self.play_cycles += 1
@@ -577,45 +523,58 @@ class Player:
         fb: Feedback | None,
         miss: bool,
     ) -> None:
-        """Fill the cycle record, account for it in the statistics, write it to the log."""
-        r = self._rec
-        r["cycle"] = self.cycles
-        r["phase"] = PHASE_INDEX[self.phase]
+        """Fill this cycle's record (a row of the batch, in place), write it to the log, and
+        account for the batch in the statistics when it is full."""
+        k = self._batched
+        f = self._fields
+        f["cycle"][k] = self.cycles
+        f["phase"][k] = PHASE_INDEX[self.phase]
         flags = (FLAG_COMM_OK if fb is not None else 0) | (FLAG_DEADLINE_MISS if miss else 0)
-        limited = res is not None and bool(res.limited.any())
-        r["flags"] = flags | (FLAG_LIMITED if limited else 0)
-        r["t_plan_s"] = t_plan
-        r["t_s"] = start - self._t0
-        r["period_s"] = period
-        r["busy_s"] = busy
-        r["q_ref_rad"] = q_ref
-        r["q_track_rad"] = track_ref if track_ref is not None else np.nan
+        if res is not None and res.reasons:
+            flags |= FLAG_LIMITED
+        f["flags"][k] = self._last_flags = flags
+        f["t_plan_s"][k] = t_plan
+        f["t_s"][k] = start - self._t0
+        f["period_s"][k] = period
+        f["busy_s"][k] = busy
+        f["q_ref_rad"][k] = q_ref
+        f["q_track_rad"][k] = track_ref if track_ref is not None else np.nan
         if res is not None:
-            r["q_cmd_rad"] = res.command.position_rad
-            r["i_cmd_A"] = res.command.current_A
-            r["limited"] = res.limited
+            f["q_cmd_rad"][k] = res.command.position_rad
+            f["i_cmd_A"][k] = res.command.current_A
+            f["limited"][k] = res.limited
         else:  # nothing was sent this cycle
-            r["q_cmd_rad"] = np.nan
-            r["i_cmd_A"] = np.nan
-            r["limited"] = 0
+            f["q_cmd_rad"][k] = np.nan
+            f["i_cmd_A"][k] = np.nan
+            f["limited"][k] = 0
         if fb is not None:
             with np.errstate(over="ignore", invalid="ignore"):  # a wild read-back → ±inf
-                r["q_rad"] = fb.position_rad
-                r["qd_rad_s"] = fb.velocity_rad_s
-                r["i_A"] = fb.current_A
-                r["temperature_C"] = fb.temperature_C
-                r["voltage_V"] = fb.voltage_V
-            r["hw_error"] = np.clip(fb.hardware_error, 0, 255)
+                f["q_rad"][k] = fb.position_rad
+                f["qd_rad_s"][k] = fb.velocity_rad_s
+                f["i_A"][k] = fb.current_A
+                f["temperature_C"][k] = fb.temperature_C
+                f["voltage_V"][k] = fb.voltage_V
+            np.clip(fb.hardware_error, 0, 255, out=self._hw_clip)
+            f["hw_error"][k] = self._hw_clip
         else:
             for key in ("q_rad", "qd_rad_s", "i_A", "temperature_C", "voltage_V"):
-                r[key] = np.nan
-            r["hw_error"] = 0
-        self._batch[self._batched] = self._rec
+                f[key][k] = np.nan
+            f["hw_error"][k] = 0
         self._batched += 1
+        if self.log is not None:
+            self.log.write_records(self._batch_bytes[k])
         if self._batched == STATS_BATCH:
             self._flush_stats()
-        if self.log is not None:
-            self.log.write_cycle()
+
+    def _overrun(self) -> DexbotError | None:
+        """A window of cycles went over the deadline-miss budget: say so (the first time), and
+        with on_overrun "stop" (outside the safe end) return the fault that stops the run."""
+        text = self.misses.describe(self.rate_hz)
+        if self.misses.windows_over == 1:
+            self._note(text)
+        if self.config.on_overrun == "stop" and not self._ending:
+            return DeadlineOverrunError(f"{text}; stopping (--on-overrun stop)")
+        return None
 
     def _flush_stats(self) -> None:
         """Account for the batched records in `stats`."""
@@ -636,30 +595,15 @@ class Player:
                 self._event("comm", f"reading the present pose: {exc}", "warning")
         raise BusError(f"could not read the present pose in {attempts} attempts: {last}") from last
 
-    def _stream(
-        self,
-        t: FloatArray,
-        q: FloatArray,
-        qd: FloatArray,
-        u: FloatArray,
-        rate: float,
-        check: bool = True,
-    ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, Command]:
-        """Resample at `rate` [Hz], realise the torques, set the limiter's period; with `check`
-        refuse (stop mode) or announce (clamp mode) goals the limiter would have to change.
-        A plan whose resampled goals would exceed MAX_STREAM_BYTES is refused first."""
+    def _start_source(
+        self, source: TargetSource, rate: float, check: bool = True
+    ) -> Command | None:
+        """Start `source` at `rate` [Hz] and set the limiter's period. Where the source knows
+        its stream in advance, realise all of its goals at once (returned: the command stream,
+        used as is unless the mode closes its loop on the host) and, with `check`, refuse (stop
+        mode) or announce (clamp mode) the goals the limiter would have to change."""
         cfg = self.config
-        span = float(t[-1] - t[0])
-        cycles = math.floor(span * rate) + 2
-        nbytes = cycles * len(self.names) * 8 * 7
-        if nbytes > MAX_STREAM_BYTES:
-            raise ConfigError(
-                f"at {rate:g} Hz the plan's {span:.6g} s are {cycles} cycles "
-                f"({nbytes / 2**20:.0f} MiB of goals); expected at most "
-                f"{MAX_STREAM_BYTES / 2**20:.0f} MiB: pass a lower --rate (or --max-rate), or "
-                "split the plan"
-            )
-        ts, qs, qds, us = resample(t, q, qd, u, rate)
+        source.begin(rate)
         anchor = self.limiter.last_position_rad if self.limiter is not None else None
         self.limiter = CommandLimiter(
             self.limits,
@@ -671,9 +615,12 @@ class Player:
         )
         if anchor is not None:
             self.limiter.reset(anchor)
-        stream = self.model.realise(qs, qds, us)
+        samples = source.samples()
+        if samples is None:
+            return None
+        stream = self.model.realise(samples.position_rad, samples.velocity_rad_s, samples.torque_Nm)
         if check:
-            report = validate_stream(stream, self.limiter, t=ts)
+            report = validate_stream(stream, self.limiter, t=samples.t_s)
             if not report.ok:
                 if cfg.on_limit is LimitAction.STOP:
                     raise TrajectoryRefusedError(report)
@@ -681,7 +628,7 @@ class Player:
                     f"{len(report.violations)} run(s) of goals will be clamped at run time "
                     f"(--on-limit clamp), e.g. {report.violations[0]}"
                 )
-        return ts, qs, qds, us, stream
+        return stream if self.model.mode is not TorqueMode.CURRENT else None
 
     def _min_rate_hz(self) -> float:
         """The lowest stream rate the servos' Bus Watchdog allows: 3 cycles per watchdog time."""
@@ -697,13 +644,15 @@ class Player:
         """The highest rate the bus sustains [Hz], found holding the present pose (torque on,
         checks on) in trials of `probe_cycles` paced cycles, at most 8, from max_rate_hz.
 
-        A trial passes if at most one cycle missed its deadline and the 95th percentile w of a
-        cycle's work is within 1 / rate_margin of the period. After a pass the next trial runs
-        at 1 / (rate_margin · w) (below the lowest failed rate), after a failure at
-        min(0.85 · rate, 1 / (rate_margin · w)) (above the highest passed one); the search ends
-        when the next rate would differ from the last by less than 10 %. Pacing matters: the
-        idle part of each period is when the servos (or the emulator) take in the last write.
-        Times come from the player's clock.
+        The rule: a trial at rate f passes when the work_percentile-th percentile w of a
+        cycle's work (read + checks + write + log; its first 5 cycles left out) is at most
+        work_fraction / f, and at most max(1, miss_budget · probe_cycles) cycles missed their
+        deadline. The rest of each period is idle: that is when the servos (or the emulator)
+        take in the last write. After a pass the next trial runs at work_fraction / w (below the
+        lowest failed rate), after a failure at min(0.85 · f, work_fraction / w) (above the
+        highest passed one); the search ends when the next rate would differ from the last by
+        less than 10 %. The same miss budget is then checked on every window of the run
+        (`MissBudget`). Times come from the player's clock.
         """
         cfg = self.config
         self._set_phase("probe")
@@ -713,20 +662,26 @@ class Player:
         best: float | None = None
         failed: float | None = None
         trials = []
+        allowed = max(1, math.floor(cfg.miss_budget * cfg.probe_cycles))
+        pct = f"p{cfg.work_percentile:g}"
+        busy = np.zeros(cfg.probe_cycles)
         for _ in range(8):
             self.rate_hz = rate  # the safe end runs at the rate in force
             self.timing.set_period(1.0 / rate)
             misses = 0
-            busy = []
-            for _ in range(cfg.probe_cycles):
+            for k in range(cfg.probe_cycles):
                 self._check_interrupt()
                 self._cycle(0.0, q, z, z, cmd=hold, force_clamp=True)
-                misses += int(bool(self._rec["flags"] & FLAG_DEADLINE_MISS))
-                busy.append(self._last_work_s)
-            work = float(np.percentile(busy[5:], 95))
-            ok = misses <= 1 and cfg.rate_margin * work <= 1.0 / rate
-            trials.append(f"{rate:.0f} Hz {'ok' if ok else 'too fast'} (p95 {work * 1e3:.2f} ms)")
-            fit = 1.0 / (cfg.rate_margin * work) if work > 0 else cfg.max_rate_hz
+                misses += int(bool(self._last_flags & FLAG_DEADLINE_MISS))
+                busy[k] = self._last_work_s
+            work = float(np.percentile(busy[5:], cfg.work_percentile))
+            ok = misses <= allowed and work <= cfg.work_fraction / rate * (1 + 1e-9)
+            trials.append(
+                f"{rate:.0f} Hz {'ok' if ok else 'too fast'} ({pct} {work * 1e3:.2f} ms"
+                + (f", {misses} missed" if misses else "")
+                + ")"
+            )
+            fit = cfg.work_fraction / work if work > 0 else cfg.max_rate_hz
             if ok:
                 best = rate
                 nxt = min(cfg.max_rate_hz, fit)
@@ -737,7 +692,7 @@ class Player:
                 nxt = min(0.85 * rate, fit)
                 if best is not None:
                     nxt = max(nxt, 0.5 * (rate + best))
-            nxt = max(10.0, math.floor(nxt / 10.0) * 10.0)
+            nxt = max(10.0, math.floor(nxt / 10.0 + 1e-9) * 10.0)
             if abs(nxt - rate) < 0.1 * rate and best is not None:
                 break
             rate = nxt
@@ -756,14 +711,20 @@ class Player:
         )
         return rate
 
-    def _rest_pose(self, q_first: FloatArray) -> FloatArray:
-        if self.config.rest == "zero":
+    def _rest_pose(self, q_first: FloatArray | None) -> FloatArray:
+        start = self.start_rad if self.start_rad is not None else q_first
+        rest = RestPose(self.config.rest)
+        if rest is RestPose.ZERO:
             pose = np.zeros(len(self.names))
-        elif self.config.rest == "first":
+        elif rest is RestPose.FIRST and q_first is not None:
             pose = q_first
         else:
-            pose = self.start_rad if self.start_rad is not None else q_first
+            pose = start if start is not None else self._require_limiter().last_position_rad
         return np.clip(pose, self.limits.lower_rad, self.limits.upper_rad)
+
+    def _precomputed(self) -> bool:
+        """True if goals can be realised ahead of their cycle (the mode uses no read-back)."""
+        return self.model.mode is not TorqueMode.CURRENT
 
     def _ramp(
         self,
@@ -774,43 +735,57 @@ class Player:
         t_plan: float,
         force_clamp: bool = False,
     ) -> None:
+        """A minimum-jerk ramp from q_from to q_to [rad], the torque blended from u_from to
+        u_to [N·m]; its goals are realised before its first cycle where the mode allows."""
         speed = np.minimum(self.config.ramp_speed_rad_s, self.limits.velocity_rad_s)
         path, progress = min_jerk_ramp(q_from, q_to, speed, self.rate_hz, self.config.ramp_min_s)
-        z = np.zeros_like(q_from)
-        for q, s in zip(path, progress, strict=True):
+        z = np.zeros_like(path)
+        u_path = u_from + progress[:, None] * (u_to - u_from)
+        goals = self.model.realise(path, z, u_path) if self._precomputed() else None
+        for k in range(len(path)):
             self._check_interrupt()
-            u = u_from + s * (u_to - u_from)
-            self._cycle(t_plan, q, z, u, force_clamp=force_clamp)
+            cmd = None if goals is None else Command(goals.position_rad[k], goals.current_A[k])
+            self._cycle(t_plan, path[k], z[k], u_path[k], cmd=cmd, force_clamp=force_clamp)
 
     def _hold(self, q: FloatArray, u: FloatArray | None, t_plan: float, seconds: float) -> None:
+        """Hold `q` [rad] for `seconds` [s] with torque `u` [N·m] (None: no planned torque)."""
         n = max(1, math.ceil(seconds * self.rate_hz))
         z = np.zeros_like(q)
+        cmd = None
+        if self._precomputed():
+            cmd = self.model.hold(q) if u is None else self.model.realise(q, z, u)
         for _ in range(n):
             self._check_interrupt()
-            self._cycle(t_plan, q, z, z if u is None else u, hold=u is None, force_clamp=True)
+            self._cycle(
+                t_plan, q, z, z if u is None else u, cmd=cmd, hold=u is None, force_clamp=True
+            )
 
     # -- the whole run ----------------------------------------------------------------------
     def play(self, t: FloatArray, q: FloatArray, qd: FloatArray, u: FloatArray) -> PlaybackResult:
-        """Play (t [s], q [rad], q̇ [rad/s], u [N·m]) arrays, joints in the hand's order.
+        """Play (t [s], q [rad], q̇ [rad/s], u [N·m]) arrays, joints in the hand's order: `run`
+        of a `TrajectorySource`. The arrays must have passed `validate_trajectory`."""
+        return self.run(TrajectorySource(t, q, qd, u))
 
-        The arrays must have passed `validate_trajectory`; refusals found here (start pose,
-        command stream) raise before torque is switched on. Signals are deferred for the whole
-        run (`dexbot.driver.interrupts.deferred`): the result reports the first one. Under the
-        `dexbot` command (raising mode) a signal nobody took is raised as `Interrupted` when
-        this returns, unless the caller holds a `deferred()` block of its own.
+    def run(self, source: TargetSource) -> PlaybackResult:
+        """Stream `source`'s targets through the safety layer (see the module docstring).
+
+        Refusals found here (start pose, a stream known in advance) raise before torque is
+        switched on. Signals are deferred for the whole run (`dexbot.driver.interrupts.
+        deferred`): the result reports the first one. Under the `dexbot` command (raising mode)
+        a signal nobody took is raised as `Interrupted` when this returns, unless the caller
+        holds a `deferred()` block of its own.
         """
         with deferred() as deferral:
-            result = self._play(t, q, qd, u)
+            result = self._run(source)
             deferral.context = result.status_line()
         return result
 
-    def _play(self, t: FloatArray, q: FloatArray, qd: FloatArray, u: FloatArray) -> PlaybackResult:
+    def _run(self, source: TargetSource) -> PlaybackResult:
         cfg = self.config
-        reason, message = "completed", "the trajectory was played to its end"
+        reason, message = "completed", source.completed
         error: BaseException | None = None
         planned = 0
-        action = cfg.end
-        self._q_first = np.asarray(q[0], dtype=float)
+        action = EndAction(cfg.end)
         self.bus.set_checkpoint(self._checkpoint)
         opened = False
         torque_off = False
@@ -834,7 +809,10 @@ class Player:
                         f"{3e3 / self._min_rate_hz():.0f} ms (expected ≥ "
                         f"{self._min_rate_hz():.0f} Hz, 3 cycles per watchdog period)"
                     )
-                ts, qs, qds, us, stream = self._stream(t, q, qd, u, rate)
+                stream = self._start_source(source, rate)
+                first = source.first()
+                if first is not None:
+                    self._q_first = np.asarray(first.position_rad, dtype=float)
                 self.fb = self._read_present()
                 limiter = self._require_limiter()
                 limiter.reset(self.fb.position_rad)
@@ -850,43 +828,51 @@ class Player:
                 self.rate_hz = rate
                 if cfg.rate_hz is None:  # hold still at full speed, timing each cycle
                     rate = self._probe_rate(hold)
-                    ts, qs, qds, us, stream = self._stream(t, q, qd, u, rate, check=False)
+                    stream = self._start_source(source, rate, check=False)
                 self.rate_hz = rate
-                planned = len(ts)
+                planned = source.length or 0
                 self.timing.set_period(1.0 / rate)
                 # -- ramp in --
                 self._set_phase("ramp_in")
                 self._moved = True
-                q0 = self._require_limiter().last_position_rad
-                self._ramp(q0, qs[0], np.zeros_like(us[0]), us[0], float(ts[0]))
+                first = source.first()
+                if first is not None:
+                    q0 = self._require_limiter().last_position_rad
+                    u0 = first.torque_Nm
+                    self._ramp(q0, first.position_rad, np.zeros_like(u0), u0, first.t_s)
                 # -- play --
                 self._set_phase("play")
+                frames = f"{planned} frames" if source.length is not None else "live targets"
                 self._event(
                     "stream",
-                    f"{planned} frames at {self.rate_hz:.0f} Hz, mode {self.model.mode.name}",
+                    f"{frames} at {self.rate_hz:.0f} Hz, mode {self.model.mode.name}",
                     rate_hz=self.rate_hz,
-                    frames=planned,
+                    frames=source.length,
                     torque_mode=self.model.mode,
                     bus=self.bus.info,
                 )
-                self._stream_cycles(ts, qs, qds, us, stream, planned)
+                self._stream_cycles(source, stream)
+                planned = source.length if source.length is not None else source.index
             except _InterruptedError:
-                reason, action = "interrupted", (cfg.end if self._moved else "off")
+                action = EndAction(cfg.end) if self._moved else EndAction.OFF
+                reason = "interrupted"
                 message = f"stopped by {signal_name(self._signal or 0)} during {self.phase}"
                 self._event("interrupt", message, "warning")
             except ConfigError as exc:  # a refusal (trajectory, start pose, settings)
-                reason, message, error, action = "refused", str(exc), exc, "off"
+                reason, message, error, action = "refused", str(exc), exc, EndAction.OFF
             except WatchdogExpiredError as exc:  # goals are refused now: no hold, no ramp
-                reason, message, error, action = "fault", str(exc), exc, "off"
+                reason, message, error, action = "fault", str(exc), exc, EndAction.OFF
                 self._event("fault", str(exc), "error")
             except (ServoFaultError, SafetyError) as exc:
-                reason, message, error, action = "fault", str(exc), exc, cfg.on_fault
+                reason, message, error = "fault", str(exc), exc
+                action = EndAction(cfg.on_fault)
                 self._event("fault", str(exc), "error")
             except BusError as exc:
-                reason, message, error, action = "fault", str(exc), exc, "off"
+                reason, message, error, action = "fault", str(exc), exc, EndAction.OFF
                 self._event("fault", str(exc), "error")
             except Exception as exc:  # a bug: still end safely, then re-raise
-                reason, message, error, action = "fault", f"{type(exc).__name__}: {exc}", exc, "off"
+                message = f"{type(exc).__name__}: {exc}"
+                reason, error, action = "fault", exc, EndAction.OFF
                 self._event("fault", message, "error")
             self.bus.set_checkpoint(None)
             done, cut = self._safe_end(action, reason)
@@ -941,23 +927,38 @@ class Player:
             raise error
         return result
 
-    def _stream_cycles(
-        self,
-        ts: FloatArray,
-        qs: FloatArray,
-        qds: FloatArray,
-        us: FloatArray,
-        stream: Command,
-        planned: int,
-    ) -> None:
-        """The play phase: one cycle per resampled frame, with the progress bar."""
-        pbar = _progress(planned, self.config.progress, self.rate_hz)
-        precomputed = self.model.mode is not TorqueMode.CURRENT
+    def _stream_cycles(self, source: TargetSource, stream: Command | None) -> None:
+        """The play phase: one cycle per target until the source is finished (with the
+        progress bar); a cycle without a new target holds the last one. `stream`: the goals
+        realised in advance, indexed by the source's cycle. A live target's position is clipped
+        to the position limits as the reference of the tracking check (a plan's were validated
+        within them); its goals go through the limiter like any other."""
+        pbar = _progress(source.length, self.config.progress, self.rate_hz)
+        last: Target | None = None
+        known = source.samples() is not None  # checked before torque on
         try:
-            for k in range(planned):
+            while not source.finished:
                 self._check_interrupt()
-                cmd = Command(stream.position_rad[k], stream.current_A[k]) if precomputed else None
-                self._cycle(float(ts[k]), qs[k], qds[k], us[k], cmd=cmd)
+                target = source.next()
+                if target is None:  # no new target: hold the last one (or where the hand is)
+                    if last is None:
+                        q = self._require_limiter().last_position_rad
+                        self._cycle(float("nan"), q, np.zeros_like(q), np.zeros_like(q), hold=True)
+                    else:
+                        z = np.zeros_like(last.velocity_rad_s)
+                        self._cycle(last.t_s, last.position_rad, z, last.torque_Nm)
+                    continue
+                if not known:  # a live target: its reference within the position limits
+                    pos = np.clip(target.position_rad, self.limits.lower_rad, self.limits.upper_rad)
+                    target = Target(target.t_s, pos, target.velocity_rad_s, target.torque_Nm)
+                last = target
+                k = source.index - 1
+                cmd = None
+                if stream is not None:
+                    cmd = Command(stream.position_rad[k], stream.current_A[k])
+                self._cycle(
+                    target.t_s, target.position_rad, target.velocity_rad_s, target.torque_Nm, cmd
+                )
                 if pbar is not None:
                     try:
                         pbar.update(1)
@@ -989,7 +990,7 @@ class Player:
                 )
             raise TrajectoryRefusedError(report)
 
-    def _safe_end(self, action: str, reason: str) -> tuple[str, DexbotError | None]:
+    def _safe_end(self, action: EndAction, reason: str) -> tuple[str, DexbotError | None]:
         """The end action while torque is still on; (what was done, the error that cut it
         short). Not interruptible: signals are logged and ignored; the read-back checks stay
         on (only what is new trips them).
@@ -1003,7 +1004,7 @@ class Player:
                 if (reason == "interrupted")
                 else ("", None)
             )
-        if action == "off" or self.limiter is None or not math.isfinite(self.rate_hz):
+        if action is EndAction.OFF or self.limiter is None or not math.isfinite(self.rate_hz):
             if not self._moved and reason == "interrupted":
                 done = "torque off where the hand stood (it had not moved)"
             else:
@@ -1021,7 +1022,7 @@ class Player:
                     q_from = self.fb.position_rad
                 q_from = np.clip(q_from, self.limits.lower_rad, self.limits.upper_rad)
                 u_from = np.zeros_like(u_from)
-            if action == "rest":
+            if action is EndAction.REST:
                 done = f"ramped to the rest pose ({self.config.rest})"
                 self._set_phase("ramp_out")
                 rest = self._rest_pose(self._q_first)
@@ -1101,7 +1102,7 @@ class Player:
         )
 
 
-def _progress(total: int, enabled: bool, rate_hz: float) -> Any:
+def _progress(total: int | None, enabled: bool, rate_hz: float) -> Any:
     if not enabled:
         return None
     from tqdm import tqdm
