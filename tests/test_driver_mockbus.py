@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from dynamixel_sdk import COMM_RX_TIMEOUT, COMM_SUCCESS
 
 from dexbot.bus.base import TorqueMode
 from dexbot.bus.sdk_bus import SdkBus, SdkBusConfig
@@ -207,10 +208,12 @@ def test_crc_errors_end_in_torque_off(leap_hand, mock, tmp_path):
     result, log = play(leap_hand, mock, tmp_path, hook)
     assert_safe(result, log, mock)
     assert "budget exhausted" in result.message
-    # Each corrupt reply is named (the last error may be another: a busy machine can add a
-    # late reply to the run of failures).
+    # Each corrupt reply is named, by the fast read ("the block of servo ID 3 is corrupt") or by
+    # the sync read tried at the third failure in a row ("sync read of servo ID 3: corrupt
+    # reply"); one error may be another (a busy machine can add a late reply to the run).
     comm = [e["message"] for e in log.events if e["kind"] == "comm"]
-    assert sum("the block of servo ID 3 is corrupt" in m for m in comm) >= 4, comm
+    named = [m for m in comm if "servo ID 3" in m and "corrupt" in m]
+    assert len(named) >= 4 and sum("the block of servo ID 3" in m for m in named) >= 3, comm
 
 
 def test_a_silent_servo_is_named_and_stopped_by_its_watchdog(leap_hand, mock, tmp_path):
@@ -346,55 +349,78 @@ def test_the_stiffness_calibration_recovers_the_servo_model(leap_hand, mock):
     assert k == pytest.approx(nominal_stiffness(leap_hand)[j], rel=0.05)
 
 
+class _Servo5Indirect:
+    """dynamixel-sdk's packet handler seen through one fault on servo ID 5's indirect address
+    registers (168...): `lose` the status of the first write there (the write lands), `refuse`
+    it (a servo error status, nothing written), or `silence` every read there. Patched on the
+    bus's own PacketHandler instance (the SDK's public API), so the driver's handling is tested
+    as it is, whatever its internals."""
+
+    def __init__(self, bus, kind):
+        self.kind = kind
+        self.fired = 0
+        self.write = bus.ph.writeTxRx
+        self.txrx = bus.ph.txRxPacket
+        bus.ph.writeTxRx = self.write_tx_rx
+        bus.ph.txRxPacket = self.tx_rx_packet
+
+    @staticmethod
+    def _indirect(address):
+        return 168 <= address < 224
+
+    def write_tx_rx(self, port, sid, address, length, data):
+        if sid == 5 and self._indirect(address) and self.kind in ("lose", "refuse"):
+            if self.kind == "lose" and not self.fired:
+                self.fired += 1
+                self.write(port, sid, address, length, data)  # it lands; its status is lost
+                return COMM_RX_TIMEOUT, 0
+            if self.kind == "refuse":
+                self.fired += 1
+                return COMM_SUCCESS, 0x04  # Data range error
+        return self.write(port, sid, address, length, data)
+
+    def tx_rx_packet(self, port, packet):
+        address = packet[8] | packet[9] << 8
+        read = packet[4] == 5 and packet[7] == 0x02  # a READ of servo ID 5
+        if self.kind == "silence" and read and self._indirect(address):
+            self.fired += 1
+            return None, COMM_RX_TIMEOUT, 0
+        return self.txrx(port, packet)
+
+
 def test_a_lost_status_while_mapping_indirect_addresses_keeps_the_indirect_layout(
-    leap_hand, mock, monkeypatch
+    leap_hand, mock
 ):
     """connect() writes each servo's indirect addresses after reading them; a lost status
     there (a loaded machine) is retried, not taken for a servo refusing indirect addressing
     (which would silently switch the hand to the slower direct layout). Persistent silence is
-    an error, not a fallback; a real refusal (read-back mismatch) still falls back."""
-    reads = []
-    original = SdkBus._read_bytes
-
-    def read_then_lose_the_next_status(self, sid, address, length, what):
-        data = original(self, sid, address, length, what)
-        if sid == 5 and "indirect addresses" in what and not reads:
-            reads.append(what)  # the first block's addresses, read before they are written:
-            mock.faults.drop_replies(servo_id=5, count=1)  # lose the status of that write
-        return data
-
-    monkeypatch.setattr(SdkBus, "_read_bytes", read_then_lose_the_next_status)
+    an error, not a fallback; a real refusal (an error status) still falls back."""
     bus = SdkBus(leap_hand, sdk_config(mock))
+    lost = _Servo5Indirect(bus, "lose")
     info = bus.connect()
     try:
-        assert reads and not mock.faults.armed  # the status was really lost (write retried)
+        assert lost.fired == 1  # the status was really lost (and the write retried)
         assert info.layout == "indirect", info.notes
         assert mock.register(5, "Indirect Address 7") == 70
     finally:
         bus.close()
-    monkeypatch.setattr(SdkBus, "_read_bytes", original)
 
-    def silent(self, sid, address, length, what):
-        if sid == 5 and "indirect" in what:
-            raise BusTimeoutError(f"{what}: no reply")
-        return original(self, sid, address, length, what)
-
-    monkeypatch.setattr(SdkBus, "_read_bytes", silent)
     bus = SdkBus(leap_hand, sdk_config(mock))
+    silent = _Servo5Indirect(bus, "silence")
     with pytest.raises(BusTimeoutError, match="ID 5: indirect"):
         bus.connect()
     bus.close()
+    assert silent.fired >= 3  # every attempt
 
-    def refused(self, sid, address, length, what):
-        data = original(self, sid, address, length, what)
-        return bytes(length) if sid == 5 and "indirect addresses" in what else data
-
-    monkeypatch.setattr(SdkBus, "_read_bytes", refused)
+    with mock.lock:  # unmapped again, so that connect() writes servo 5's addresses
+        mock.servo(5).set("Indirect Address 1", 200)
     bus = SdkBus(leap_hand, sdk_config(mock))
+    refused = _Servo5Indirect(bus, "refuse")
     info = bus.connect()
+    assert refused.fired == 1
     try:
         assert info.layout == "direct"
-        assert any("indirect addressing refused" in n and "read back" in n for n in info.notes)
+        assert any("indirect addressing refused" in n and "ID 5" in n for n in info.notes)
     finally:
         bus.close()
 
@@ -451,18 +477,20 @@ def test_a_configuration_value_out_of_range_is_refused_before_any_byte(
     assert mock.server.bytes_in == 0
 
 
-def test_every_configured_register_is_read_back(leap_hand, mock, monkeypatch):
+def test_every_configured_register_is_read_back(leap_hand, mock):
     """A servo that does not keep a written value (here: Position P Gain of servo 3 lands
-    masked, as a 16-bit overflow would) fails connect, naming register, servo and values."""
-    original = SdkBus._write_reg
-
-    def lossy(self, sid, name, value):
-        if sid == 3 and name == "Position P Gain":
-            value = 4464
-        original(self, sid, name, value)
-
-    monkeypatch.setattr(SdkBus, "_write_reg", lossy)
+    masked, as a 16-bit overflow would: the bytes the SDK sends are changed on their way)
+    fails connect, naming register, servo and values."""
     bus = LockstepBus(leap_hand, mock)
+    write = bus.ph.writeTxRx
+    address = bus.table["Position P Gain"].address
+
+    def lossy(port, sid, addr, length, data):
+        if sid == 3 and addr == address:
+            data = list((4464).to_bytes(length, "little"))
+        return write(port, sid, addr, length, data)
+
+    bus.ph.writeTxRx = lossy
     try:
         with pytest.raises(BusError, match=r"servo ID 3: Position P Gain reads 4464, wrote 600"):
             bus.connect()
