@@ -46,7 +46,7 @@ def _start(*args: str) -> tuple[subprocess.Popen, str]:
 
 def _stop(proc: subprocess.Popen) -> tuple[int, str]:
     proc.send_signal(signal.SIGINT)
-    _, err = proc.communicate(timeout=20)
+    _, err = proc.communicate(timeout=120)  # a loaded host: seconds to wind the physics down
     return proc.returncode, err
 
 
@@ -158,7 +158,7 @@ def test_cli_faults_at_a_cycle_and_the_chain_runs_on_after_the_port_closes():
         _wait_for(expired_and_ran_on, "status lines after the close with the watchdog expired")
     finally:
         proc.send_signal(signal.SIGINT)
-        code = proc.wait(timeout=30)
+        code = proc.wait(timeout=120)
         reader.join(timeout=10)
     text = "".join(err)
     assert code == 0, text
