@@ -24,6 +24,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "plan": ("dexbot.cli.plan", "plan a manipulation task into a trajectory file"),
     "mockbus": ("dexbot.cli.mockbus", "serve a simulated Dynamixel chain on a pseudo-terminal"),
     "play": ("dexbot.cli.play", "stream a trajectory to the hand (or the mock bus)"),
+    "bridge": ("dexbot.cli.bridge", "stream live targets from another program to the hand"),
     "log summary": ("dexbot.cli.log", "summarise a playback log"),
     "validate": ("dexbot.cli.validate", "execute a plan in MuJoCo and measure its error"),
     "demo": ("dexbot.cli.demo", "plan, validate and play the default task; write a report"),
