@@ -24,9 +24,14 @@ from typing import Any
 import zmq
 
 from dexbot.bridge.messages import End, JointValues, State, Target, decode_published
+from dexbot.errors import DexbotError
 
 DEFAULT_LISTEN = "tcp://127.0.0.1:5555"
 DEFAULT_PUBLISH = "tcp://127.0.0.1:5556"
+
+
+class BridgeUnreachableError(DexbotError, ConnectionError):
+    """No state came from the bridge in time, or it had ended."""
 
 
 class BridgeClient:
@@ -47,6 +52,7 @@ class BridgeClient:
         self._sub.setsockopt(zmq.LINGER, 0)
         self._sub.setsockopt(zmq.SUBSCRIBE, b"")
         self._sub.connect(publish)
+        self.listen, self.publish = listen, publish
         self.seq = 0
         self.end: End | None = None
 
@@ -89,6 +95,20 @@ class BridgeClient:
     def wait_state(self, timeout_s: float = 10.0) -> State | End | None:
         """The next message published, waiting up to `timeout_s` [s] (None: none came)."""
         return self._recv(timeout_s)
+
+    def wait_ready(self, timeout_s: float = 60.0) -> State:
+        """The first state of the bridge's play phase: from then on it takes targets (before,
+        it connects and probes its rate). BridgeUnreachableError if none came in `timeout_s`
+        [s] or the bridge had ended."""
+        msg = self.wait_until(lambda m: isinstance(m, State) and m.phase == "play", timeout_s)
+        if isinstance(msg, State):
+            return msg
+        if isinstance(msg, End):
+            raise BridgeUnreachableError(f"the bridge has ended: {msg.message}")
+        raise BridgeUnreachableError(
+            f"no state from a bridge on {self.publish} within {timeout_s:g} s; is it running "
+            f"(dexbot bridge --sim --publish {self.publish})?"
+        )
 
     def wait_until(self, predicate: Any, timeout_s: float = 10.0) -> State | End | None:
         """Read messages until `predicate(message)` is true or an `End` arrives; that message

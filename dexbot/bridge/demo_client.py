@@ -12,21 +12,17 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 
 from dexbot.bridge.client import BridgeClient
 from dexbot.bridge.messages import End, State
-from dexbot.errors import ConfigError, DexbotError
+from dexbot.errors import ConfigError
 
 FIRST_STATE_TIMEOUT_S = 120.0
 """How long the demo client waits for the bridge's first state [s] (the bridge may still be
 connecting and probing its rate)."""
 END_TIMEOUT_S = 30.0
 """How long it waits for the bridge's last message after disconnecting [s]."""
-
-
-class BridgeUnreachableError(DexbotError, ConnectionError):
-    """No state came from the bridge."""
 
 
 def pick_joint(state: State, name: str | None) -> str:
@@ -51,10 +47,11 @@ def run_demo_client(
     rate_hz: float = 50.0,
     duration_s: float = 10.0,
     out: Callable[[str], None] = print,
-    limits: tuple[float, float] | None = None,
+    limits: Mapping[str, tuple[float, float]] | None = None,
 ) -> int:
     """Run the demo client (module docstring); 0 when the bridge ended with torque off
-    confirmed, 2 otherwise. `limits` [rad]: the joint's range, to keep the sine inside it."""
+    confirmed, 2 otherwise. `limits`: joint name → (lower, upper) [rad] of the hand, to keep
+    the sine inside the joint's range."""
     if not (amplitude_rad >= 0 and frequency_hz > 0 and rate_hz > 0 and duration_s > 0):
         raise ConfigError(
             "demo client: expected amplitude ≥ 0 rad, frequency > 0 Hz, rate > 0 Hz and "
@@ -62,21 +59,13 @@ def run_demo_client(
         )
     with BridgeClient(listen, publish) as client:
         out(f"demo client: waiting for the bridge's state on {publish} ...")
-        first = client.wait_until(lambda m: isinstance(m, State), FIRST_STATE_TIMEOUT_S)
-        if first is None:
-            raise BridgeUnreachableError(
-                f"no state from a bridge on {publish} within {FIRST_STATE_TIMEOUT_S:.0f} s; "
-                f"start one first (dexbot bridge --sim --publish {publish})"
-            )
-        if isinstance(first, End):
-            out(f"demo client: the bridge had ended: {first.message}")
-            return 2
+        first = client.wait_ready(FIRST_STATE_TIMEOUT_S)
         name = pick_joint(first, joint)
         q0 = first.positions()[name]
         if not math.isfinite(q0):
             q0 = 0.0
-        if limits is not None:
-            lo, hi = limits
+        if limits is not None and name in limits:
+            lo, hi = limits[name]
             q0 = min(max(q0, lo + amplitude_rad), hi - amplitude_rad)
         out(
             f"demo client: joint {name!r}: sine of {amplitude_rad} rad at {frequency_hz} Hz "
