@@ -224,9 +224,6 @@ def request_from(args: argparse.Namespace) -> Any:
     playback = PlaybackConfig(
         rate_hz=args.rate,
         max_rate_hz=args.max_rate,
-        # The bridge checks each target against the limits itself (clamp, or refuse with
-        # --on-limit stop); the driver's limiter stays the last guard and clamps.
-        on_limit=LimitAction.CLAMP,
         readback=ReadbackLimits(
             tracking_error_rad=args.tracking_limit, max_temperature_C=args.max_temperature
         ),
