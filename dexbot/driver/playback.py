@@ -370,6 +370,7 @@ class Player:
         self._ref_u = np.zeros(n)
         self._track_ref: FloatArray | None = None  # the planned pose of the goals in force
         self._q_first: FloatArray | None = None  # the source's first target (rest "first")
+        self._last_live: Target | None = None  # a live source's last target (held without one)
 
     # -- events -----------------------------------------------------------------------------
     def _event(self, kind: str, message: str, level: str = "info", **data: Any) -> None:
@@ -439,10 +440,13 @@ class Player:
         cmd: Command | None = None,
         hold: bool = False,
         force_clamp: bool = False,
+        late: Callable[[], Target | None] | None = None,
     ) -> None:
         """One cycle: wait for the deadline, read the present state, check it against the
         reference of the goals in force, then realise (unless `cmd` is given), limit and write
-        the next goals, and log the cycle.
+        the next goals, and log the cycle. `late`: a live source's `next`, asked after the
+        read, so that its newest target reaches this cycle's write (None from it: the
+        reference given; a SafetyError from it: a fault, as the limiter's).
 
         Reading first means the emulator or the servos have had the idle part of the period to
         take in the previous write, and a read-back fault stops the stream before the next goal
@@ -467,6 +471,18 @@ class Player:
                 fault = exc
         for note in self.bus.pop_notes():
             self._note(note)
+        if late is not None and fault is None and not isinstance(error, PortError):
+            try:
+                target = late()
+            except SafetyError as exc:
+                fault = exc
+            else:
+                if target is not None:  # its reference within the position limits
+                    lo, hi = self.limits.lower_rad, self.limits.upper_rad
+                    q_ref = np.clip(target.position_rad, lo, hi)
+                    t_plan, qd_ref, u_ref = target.t_s, target.velocity_rad_s, target.torque_Nm
+                    hold = False
+                    self._last_live = Target(t_plan, q_ref, qd_ref, u_ref)
         res: LimiterResult | None = None
         if fault is None and not isinstance(error, PortError):
             if cmd is None:
@@ -930,15 +946,28 @@ class Player:
     def _stream_cycles(self, source: TargetSource, stream: Command | None) -> None:
         """The play phase: one cycle per target until the source is finished (with the
         progress bar); a cycle without a new target holds the last one. `stream`: the goals
-        realised in advance, indexed by the source's cycle. A live target's position is clipped
-        to the position limits as the reference of the tracking check (a plan's were validated
-        within them); its goals go through the limiter like any other."""
+        realised in advance, indexed by the source's cycle. A live source is asked for its
+        target inside the cycle, after the read (`_cycle`'s `late`), so that the newest target
+        reaches that cycle's write; its position is clipped to the position limits as the
+        reference of the tracking check (a plan's were validated within them); its goals go
+        through the limiter like any other."""
         pbar = _progress(source.length, self.config.progress, self.rate_hz)
         last: Target | None = None
         known = source.samples() is not None  # checked before torque on
         try:
             while not source.finished:
                 self._check_interrupt()
+                if not known:  # a live source: its target is taken in the cycle, after the read
+                    held = self._last_live
+                    if held is None:  # none yet: hold where the hand is
+                        q = self._require_limiter().last_position_rad
+                        z = np.zeros_like(q)
+                        self._cycle(float("nan"), q, z, z, hold=True, late=source.next)
+                    else:
+                        z = np.zeros_like(held.velocity_rad_s)
+                        q, u = held.position_rad, held.torque_Nm
+                        self._cycle(held.t_s, q, z, u, late=source.next)
+                    continue
                 target = source.next()
                 if target is None:  # no new target: hold the last one (or where the hand is)
                     if last is None:
@@ -948,9 +977,6 @@ class Player:
                         z = np.zeros_like(last.velocity_rad_s)
                         self._cycle(last.t_s, last.position_rad, z, last.torque_Nm)
                     continue
-                if not known:  # a live target: its reference within the position limits
-                    pos = np.clip(target.position_rad, self.limits.lower_rad, self.limits.upper_rad)
-                    target = Target(target.t_s, pos, target.velocity_rad_s, target.torque_Nm)
                 last = target
                 k = source.index - 1
                 cmd = None
