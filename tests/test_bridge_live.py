@@ -242,6 +242,11 @@ def test_the_client_going_away_in_process_ends_with_the_end_action(leap_hand, mo
     run, registers = bridge_on_mock(hand, mock, tmp_path, inbox, outbox, follow, realtime=False)
     original = run.source.next
     calls = {"n": 0}
+    taken: list[tuple[int, int, np.ndarray]] = []  # (reads so far, cycle, target position)
+    order: list[str] = []  # "r" read, "n" next(), "w" write, in the order they happen
+    tap_read, tap_write = run.tap.read, run.tap.write
+    run.tap.read = lambda: (order.append("r"), tap_read())[1]  # type: ignore[method-assign]
+    run.tap.write = lambda cmd: (order.append("w"), tap_write(cmd))[1]  # type: ignore[method-assign]
 
     def next_target():
         calls["n"] += 1
@@ -249,11 +254,28 @@ def test_the_client_going_away_in_process_ends_with_the_end_action(leap_hand, mo
             inbox.put(Target({"2": 0.3}, 0, 0.0).to_json())
         if calls["n"] == 150:
             inbox.hang_up()
-        return original()
+        order.append("n")
+        target = original()
+        taken.append((run.tap.reads, run.player.cycles, target.position_rad.copy()))
+        return target
 
     run.source.next = next_target  # type: ignore[method-assign]
     result = run.run()
     registers.sample()
+    # The target is taken inside its cycle, after that cycle's read, and is what it sends.
+    reads = [r for r, _, _ in taken]
+    assert reads == list(range(reads[0], reads[0] + len(reads)))  # one new read before each
+    pattern = "".join(order)
+    assert pattern.count("n") == len(taken) and "rnw" in pattern
+    assert all(
+        pattern[i - 1] == "r" and pattern[i + 1] == "w"
+        for i, c in enumerate(pattern)
+        if c == "n" and i + 1 < len(pattern)
+    )  # read, then the take, then its write
+    log = read_log(tmp_path / "bridge.playlog").cycles
+    by_cycle = {int(c): rec for c, rec in zip(log["cycle"], log, strict=True)}
+    for _, cycle, q in taken:
+        np.testing.assert_allclose(by_cycle[cycle]["q_ref_rad"], q, atol=1e-6)
     assert result.reason == "completed" and result.exit_status == 0
     assert "ramped to the rest pose" in result.message  # --end rest
     end = outbox.latest()

@@ -9,14 +9,14 @@ inside its cycle:
 
 - `LiveSource` (a `dexbot.driver.source.TargetSource`): per cycle, the newest message from the
   inbox, decoded (`dexbot.bridge.messages`; a bad one is refused and reported, never used),
-  through `TargetFollower` (limits on the input, ramps, hold / interpolate, stale input). It
-  takes the target as late as it can: on the wall clock it waits until just before the
-  cycle's deadline (RECV_MARGIN_S) so that a target reaches the SYNC WRITE within about one
-  read of arriving, rather than one period later. No target for the end-after time raises
+  through `TargetFollower` (limits on the input, ramps, hold / interpolate, stale input). The
+  player asks it inside each cycle, after the read (`Player._cycle`'s `late`), so a target
+  waits at most one period for a cycle and then only for that cycle's realisation, limiter
+  and SYNC WRITE. No target for the end-after time raises
   `InputLostError` (the player's fault path: the on-fault action, exit 2); the client going
   away finishes the source (the end action, exit 0).
-- `BusTap`: the player's bus, around the real one: the time of each read (for the late take)
-  and the command and wall time of each SYNC WRITE (for the state's `q_cmd_rad` and
+- `BusTap`: the player's bus, around the real one: the time of each read, and the command and
+  wall time of each SYNC WRITE (for the state's `q_cmd_rad` and
   `t_write_s`, exact, not the log's float32).
 - `BridgeLog`: the player's cycle log; each cycle record, as the player writes it, also
   becomes the `State` published (so the state and the log are the same cycle), and fault and
@@ -50,9 +50,6 @@ from dexbot.driver.source import Target, TargetSource
 from dexbot.driver.torque import TorqueModel
 from dexbot.errors import SafetyError
 
-RECV_MARGIN_S = 0.0003
-"""How long before a cycle's deadline the live source takes the newest target [s] (on the
-wall clock): the time to decode it and step the follower, with room for a late wake-up."""
 END_STATUSES = ("ramp_out", "hold")
 """The player's phases of the safe end (the state's status is "ending" there)."""
 
@@ -95,6 +92,7 @@ class BusTap(Bus):
         self.feedback: Feedback | None = None
         self.command: Command | None = None
         self.t_write_wall: float | None = None
+        self.reads = 0
         self.writes = 0
 
     @property
@@ -116,6 +114,7 @@ class BusTap(Bus):
 
     def read(self) -> Feedback:
         self.read_started = self.clock.now()
+        self.reads += 1
         self.feedback = None
         fb = self.inner.read()
         self.feedback = fb
@@ -162,8 +161,7 @@ class BridgeLog(CycleLog):
 class LiveSource(TargetSource):
     """The newest target from `inbox` each cycle, through a `TargetFollower` (module docstring).
 
-    anchor: the pose the player holds when the stream starts [rad] (the limiter's last goal);
-    realtime: take targets just before each deadline (the wall clock), else at once.
+    anchor: the pose the player holds when the stream starts [rad] (the limiter's last goal).
     """
 
     completed = "the client went away"
@@ -175,8 +173,6 @@ class LiveSource(TargetSource):
         follow: FollowConfig,
         clock: Clock,
         anchor: Callable[[], FloatArray],
-        tap: BusTap | None = None,
-        realtime: bool = True,
     ):
         self.hand = hand
         self.inbox = inbox
@@ -185,8 +181,6 @@ class LiveSource(TargetSource):
         self.follow = follow
         self.clock = clock
         self.anchor = anchor
-        self.tap = tap
-        self.realtime = realtime
         self.period_s = math.nan
         self.reference: Reference | None = None
         self.rejected: list[str] = []
@@ -195,7 +189,6 @@ class LiveSource(TargetSource):
         self._started = False
         self._k = 0
         self._t0 = 0.0
-        self._last_take: float | None = None
 
     def begin(self, rate_hz: float) -> None:
         self.period_s = 1.0 / float(rate_hz)
@@ -221,8 +214,7 @@ class LiveSource(TargetSource):
             self._t0 = self.clock.now()
             self.follower.start(self.anchor(), self.period_s, self._t0)
             self._started = True
-        self._wait_for_the_deadline()
-        now = self._last_take = self.clock.now()
+        now = self.clock.now()
         new = self._newest()
         ref = self.follower.reference(now, new)
         if ref.rejected:
@@ -233,20 +225,6 @@ class LiveSource(TargetSource):
         if ref.status == "lost":
             raise InputLostError(self._lost_message(now))
         return Target(now - self._t0, ref.q_rad, ref.qd_rad_s, ref.tau_Nm)
-
-    def _wait_for_the_deadline(self) -> None:
-        """On the wall clock, when asked before the cycle's read (a player that takes the
-        target before its deadline): wait until RECV_MARGIN_S before that deadline (one period
-        after the last read began, which followed the last deadline). Asked after the read
-        (the player's live cycle), it takes the newest target at once."""
-        tap = self.tap
-        if not self.realtime or tap is None or tap.read_started is None:
-            return
-        if self._last_take is not None and tap.read_started > self._last_take:
-            return  # this cycle's read has begun since the last take: we are in the cycle
-        take_at = tap.read_started + self.period_s - RECV_MARGIN_S
-        if take_at > self.clock.now():
-            self.clock.sleep_until(take_at)
 
     def _newest(self) -> JointTarget | None:
         data = self.inbox.take()
@@ -405,8 +383,6 @@ class BridgeRun:
             follow,
             self.clock,
             anchor=self._anchor,
-            tap=self.tap,
-            realtime=playback.realtime,
         )
         self.sink = StateSink(hand, outbox, self.tap, self.source, self.clock)
         self.log = BridgeLog(log_path, header, self.sink)
