@@ -44,9 +44,11 @@ def test_every_sdk_item_has_data_and_the_sdk_address(model):
 
 def test_indirect_items_are_expanded_to_the_family_count():
     x330, x430 = register_map(1240), register_map(1020)
-    assert len(x330.indirect) == 20 and len(x430.indirect) == 28
-    addr, data = x330.indirect[5]
-    assert addr.default == data.address  # initial value: its own data byte (e-manual)
+    assert len(x330.indirect) == 20 and len(x430.indirect) == 56  # X430: two banks of 28
+    assert x430.indirect_banks == ((224, 252), (634, 662))
+    for regmap in (x330, x430):
+        for addr, data in regmap.indirect:
+            assert addr.default == data.address  # initial value: its own data byte (e-manual)
 
 
 def _bank(mode: int, **gains: float) -> ServoBank:

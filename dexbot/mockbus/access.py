@@ -11,8 +11,10 @@ Indirect Addresses, and says everything about the access that does not depend on
   applied, where each item's bytes are in the data, and how each value is checked
   (`CHECK_*`: its range only, a goal within its limit register, Goal Position, or the rules
   that depend on the item, `dexbot.mockbus.servo`).
-A plan through Indirect Data keeps the Indirect Address bytes it was made with (`key`) and is
-made again when they differ.
+A plan through Indirect Data keeps the version of the Indirect Addresses it was made with
+(`key`; `AccessPlans.indirect_version` counts every store into an Indirect Address item) and is
+made again when they differ. Indirect Data may lie in more than one bank (the X430 family's
+1-28 at 224 and 29-56 at 634).
 """
 
 from __future__ import annotations
@@ -39,15 +41,15 @@ MAX_PLANS = 256
 
 class ReadPlan:
     """How one READ (address, length) is served: an error, a slice [lo, hi) of the table, or
-    `pick` (the bytes the Indirect Addresses name); `key` is the Indirect Address bytes the plan
-    was made with (None if it does not depend on them); `refresh`: present values first."""
+    `pick` (the bytes the Indirect Addresses name); `key` is the Indirect Addresses' version the
+    plan was made with (None if it does not depend on them); `refresh`: present values first."""
 
     __slots__ = ("error", "hi", "key", "lo", "pick", "refresh")
 
     def __init__(
         self,
         error: int,
-        key: bytes | None,
+        key: int | None,
         refresh: bool,
         lo: int,
         hi: int,
@@ -63,15 +65,15 @@ class WritePlan:
     the error it always gets. `key` as for `ReadPlan`."""
 
     __slots__ = (
-        "checks", "eeprom", "error", "frame", "goal_position", "goals", "goals_only", "items",
-        "key", "mode_index", "names", "not_writable", "packers", "parts", "special", "unpack",
-        "watchdog",
+        "checks", "eeprom", "error", "frame", "goal_position", "goals", "goals_only",
+        "indirect_addresses", "items", "key", "mode_index", "names", "not_writable", "packers",
+        "parts", "special", "unpack", "watchdog",
     )
 
     def __init__(
         self,
         error: int,
-        key: bytes | None,
+        key: int | None,
         items: list[Item],
         offsets: list[list[int]],
         length: int = 0,
@@ -104,6 +106,7 @@ class WritePlan:
         self.goal_position = "Goal Position" in names
         self.watchdog = "Bus Watchdog" in names
         self.goals_only = bool(items) and names <= set(GOALS)
+        self.indirect_addresses = any(n.startswith("Indirect Address") for n in names)
         checks = []
         for item in items:
             if item.name not in CHECKED:
@@ -133,7 +136,9 @@ class AccessPlans:
     """The read and write plans of one servo's control table `mem` (module docstring).
 
     `reads` and `writes` are the caches by (address, length): look a plan up there and call
-    `read_plan`/`write_plan` when it is missing or its `key` differs from `indirect_key()`.
+    `read_plan`/`write_plan` when it is missing or its `key` is not None and differs from
+    `indirect_version` (which the table's owner increments on every store into an Indirect
+    Address item).
     """
 
     def __init__(self, regmap: RegisterMap, mem: bytearray) -> None:
@@ -143,35 +148,22 @@ class AccessPlans:
         self.writes: dict[tuple[int, int], WritePlan] = {}
         self.present_span = (regmap["Realtime Tick"].address, regmap["Present Temperature"].end)
         """The table bytes present values occupy: [lo, hi)."""
-        self.indirect_data_span = (0, 0)
-        self.indirect_address_bytes = slice(0, 0)  # the bytes of the Indirect Address items
-        if regmap.indirect:
-            self.indirect_data_span = (
-                regmap.indirect[0][1].address, regmap.indirect[-1][1].end
-            )
-            self.indirect_address_bytes = slice(
-                regmap.indirect[0][0].address, regmap.indirect[-1][0].end
-            )
+        self.indirect_banks = regmap.indirect_banks
+        self.indirect_version = 0
+        self._address_of = {data.address: addr.address for addr, data in regmap.indirect}
+        """Indirect Data byte -> the address of its Indirect Address item."""
 
-    def indirect_key(self) -> bytes:
-        """The Indirect Address bytes a plan through Indirect Data depends on."""
-        return bytes(self.mem[self.indirect_address_bytes])
+    def through_indirect(self, address: int, end: int) -> bool:
+        """Whether [address, end) touches an Indirect Data byte."""
+        return any(address < hi and end > lo for lo, hi in self.indirect_banks)
 
     def effective(self, address: int, length: int) -> list[int]:
         """The address each byte of [address, address+length) really refers to (indirection)."""
-        lo, hi = self.indirect_data_span
-        if address + length <= lo or address >= hi:
-            return list(range(address, address + length))
         out = []
-        indirect = self.map.indirect
-        base = indirect[0][1].address
-        mem = self.mem
+        address_of, mem = self._address_of, self.mem
         for a in range(address, address + length):
-            if lo <= a < hi:
-                target = indirect[a - base][0].address
-                out.append(mem[target] | (mem[target + 1] << 8))
-            else:
-                out.append(a)
+            target = address_of.get(a)
+            out.append(a if target is None else mem[target] | (mem[target + 1] << 8))
         return out
 
     def read_plan(self, address: int, length: int) -> ReadPlan:
@@ -179,10 +171,9 @@ class AccessPlans:
         Addresses: one slice of the table, or the bytes the Indirect Addresses name (cached)."""
         end = address + length
         owner = self.map.owner
-        ilo, ihi = self.indirect_data_span
         if length < 1 or address < 0 or end > self.map.table_size:
             plan = ReadPlan(p.ERR_ACCESS, None, False, 0, 0, None)
-        elif end <= ilo or address >= ihi:
+        elif not self.through_indirect(address, end):
             if any(owner[a] is None for a in range(address, end)):
                 plan = ReadPlan(p.ERR_ACCESS, None, False, 0, 0, None)
             else:
@@ -190,7 +181,7 @@ class AccessPlans:
                 plan = ReadPlan(p.ERR_NONE, None, address < hi and end > lo, address, end, None)
         else:
             targets = self.effective(address, length)
-            key = self.indirect_key()
+            key = self.indirect_version
             if any(not 0 <= t < len(owner) or owner[t] is None for t in targets):
                 plan = ReadPlan(p.ERR_ACCESS, key, False, 0, 0, None)
             elif len(targets) == 1:
@@ -214,10 +205,9 @@ class AccessPlans:
         error = p.ERR_NONE
         items: list[Item] = []
         offsets: list[list[int]] = []
-        ilo, ihi = self.indirect_data_span
         if length < 1 or address < 0 or end > self.map.table_size:
             error = p.ERR_ACCESS
-        elif end <= ilo or address >= ihi:  # direct: items must tile [address, end)
+        elif not self.through_indirect(address, end):  # direct: items must tile [address, end)
             a = address
             while a < end:
                 item = owner[a]
@@ -231,7 +221,7 @@ class AccessPlans:
                 offsets.append(list(range(a - address, item.end - address)))
                 a = item.end
         else:  # through Indirect Data: each byte lands where its Indirect Address points
-            key = self.indirect_key()
+            key = self.indirect_version
             last: dict[int, int] = {}  # target address -> offset of the byte that lands there
             for k, a in enumerate(self.effective(address, length)):
                 last[a] = k

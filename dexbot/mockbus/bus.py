@@ -64,6 +64,9 @@ class MockBus:
         clock: the servos' own time [s] (Bus Watchdog, boot after REBOOT); default: simulated
             time in lock-step, `time.perf_counter() * speed` in real time (module docstring).
         faults: fault specifications to schedule (`FaultInjector.schedule`, `parse_fault`).
+        firmware: the Firmware Version(6) every servo reports, with that firmware's control
+            table (X330: 46, or 52 with Indirect Data at 208; `registers.yaml`); None: each
+            family's default (46).
     """
 
     def __init__(
@@ -79,6 +82,7 @@ class MockBus:
         scene_options: SceneOptions | None = None,
         clock: Callable[[], float] | None = None,
         faults: Sequence[ScheduledFault | str] = (),
+        firmware: int | None = None,
     ) -> None:
         self.hand = hand if isinstance(hand, Hand) else Hand.load(
             hand if isinstance(hand, str) else Path(hand)
@@ -106,7 +110,7 @@ class MockBus:
             [s.servo_id for s in servos],
         )
         for i, js in enumerate(servos):
-            regmap = register_map(js.spec.model_number)
+            regmap = register_map(js.spec.model_number, firmware)
             eeprom = {
                 "ID": js.servo_id,
                 "Baud Rate": regmap.baud_value(baud_bps),

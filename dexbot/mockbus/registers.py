@@ -1,9 +1,11 @@
 """The control-table layout of an emulated servo: SDK addresses joined with the project's data.
 
 Addresses and sizes come from dynamixel-sdk's bundled table of the model
-(`dexbot.servo.control_table`); initial values, access rights and ranges from `registers.yaml`
-(the ROBOTIS e-manual), keyed by the SDK's item names. Indirect Address/Data items, which the SDK
-table lists once ("Indirect Address 1"), are expanded to the family's count.
+(`dexbot.servo.control_table`, the table of the served firmware); initial values, access rights
+and ranges from `registers.yaml` (the ROBOTIS e-manual), keyed by the SDK's item names. Indirect
+Address/Data items, which the SDK table lists once ("Indirect Address 1"), are expanded to the
+family's count, and the X430 family's second bank (Indirect Address 29-56 at 578, Data 29-56 at
+634) is added from `registers.yaml`.
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ from typing import Any
 import yaml
 
 from dexbot.errors import ConfigError
-from dexbot.servo.control_table import control_table
+from dexbot.servo.control_table import ControlTable, control_table
 from dexbot.servo.specs import servo_spec
 
 _DATA_FILE = Path(__file__).with_name("registers.yaml")
@@ -88,8 +90,10 @@ class RegisterMap:
     items: dict[str, Item]
     table_size: int  # bytes addressable by a read [bytes]
     baud_rates: dict[int, int]  # Baud Rate register value -> [bps]
-    indirect: tuple[tuple[Item, Item], ...]  # (Indirect Address n, Indirect Data n)
+    indirect: tuple[tuple[Item, Item], ...]  # (Indirect Address n, Indirect Data n), n = 1..
     source: str
+    indirect_banks: tuple[tuple[int, int], ...] = ()
+    """The Indirect Data banks' table spans [lo, hi), in address order."""
 
     def __getitem__(self, name: str) -> Item:
         try:
@@ -134,8 +138,9 @@ def _load() -> dict[str, Any]:
 
 
 @functools.cache
-def register_map(model_number: int) -> RegisterMap:
-    """The emulated control table of the model with this model number (e.g. 1240)."""
+def register_map(model_number: int, firmware_version: int | None = None) -> RegisterMap:
+    """The emulated control table of the model with this model number (e.g. 1240), as a servo
+    with this Firmware Version(6) has it (None: the family's default firmware)."""
     spec = servo_spec(model_number)
     data = _load()
     models = data["models"]
@@ -148,7 +153,13 @@ def register_map(model_number: int) -> RegisterMap:
     merged: dict[str, dict[str, Any]] = {k: dict(v) for k, v in family["items"].items()}
     for name, over in (entry.get("items") or {}).items():
         merged.setdefault(name, {}).update(over)
-    table = control_table(model_number)
+    firmware = int(family["firmware_version"]) if firmware_version is None else firmware_version
+    versions = [int(v) for v in family.get("firmware_versions", [firmware])]
+    if firmware not in versions:
+        raise ConfigError(
+            f"{spec.name}: firmware {firmware} is not emulated; expected one of {versions}"
+        )
+    table = control_table(model_number, firmware)
     eeprom_end = int(family["eeprom_end"])
     items: dict[str, Item] = {}
     indirect_addr = indirect_data = None
@@ -174,23 +185,28 @@ def register_map(model_number: int) -> RegisterMap:
         else:
             items[name] = item
     items["Model Number"] = _with_default(items["Model Number"], model_number)
-    firmware = int(family["firmware_version"])
     items["Firmware Version"] = _with_default(items["Firmware Version"], firmware)
-    indirect: list[tuple[Item, Item]] = []
+    banks: list[tuple[int, int, int]] = []  # (first Indirect Address, first Indirect Data, count)
     if indirect_addr is not None and indirect_data is not None:
-        for n in range(int(family["indirect_count"])):
-            data_item = Item(
-                f"Indirect Data {n + 1}", indirect_data.address + n, 1, True, False, 0, False, None
-            )
+        banks.append((indirect_addr.address, indirect_data.address, int(family["indirect_count"])))
+        banks += [(int(b["address"]), int(b["data"]), int(b["count"]))
+                  for b in family.get("indirect_more", [])]
+        _check_banks(spec.name, table, banks)
+    last_data = max((data + count - 1 for _, data, count in banks), default=0)
+    indirect: list[tuple[Item, Item]] = []
+    for address, data, count in banks:
+        for k in range(count):
+            n = len(indirect) + 1
+            data_item = Item(f"Indirect Data {n}", data + k, 1, True, False, 0, False, None)
             addr_item = Item(
-                f"Indirect Address {n + 1}",
-                indirect_addr.address + 2 * n,
+                f"Indirect Address {n}",
+                address + 2 * k,
                 2,
                 True,
                 False,
                 data_item.address,  # the e-manual's initial value: its own data byte
                 False,
-                (64, indirect_data.address + int(family["indirect_count"]) - 1),
+                (64, last_data),  # e-manual: 64 ~ the last Indirect Data byte of all banks
             )
             items[addr_item.name] = addr_item
             items[data_item.name] = data_item
@@ -205,6 +221,23 @@ def register_map(model_number: int) -> RegisterMap:
         baud_rates={int(k): int(v) for k, v in family["baud_rates"].items()},
         indirect=tuple(indirect),
         source=str(entry.get("source", family["source"])),
+        indirect_banks=tuple(sorted((data, data + count) for _, data, count in banks)),
+    )
+
+
+def _check_banks(model: str, table: ControlTable, banks: list[tuple[int, int, int]]) -> None:
+    """The SDK's "Indirect Address Read"/"Indirect Data Read" (the easy SDK's read block) must
+    start an entry of one bank, at the same entry of both (else registers.yaml is wrong)."""
+    if "Indirect Address Read" not in table or "Indirect Data Read" not in table:
+        return
+    addr, data = table["Indirect Address Read"].address, table["Indirect Data Read"].address
+    for first_addr, first_data, count in banks:
+        k = data - first_data
+        if 0 <= k < count and addr == first_addr + 2 * k:
+            return
+    raise ConfigError(
+        f"Emulated control table of {model}: the SDK table's Indirect Address Read ({addr}) and "
+        f"Indirect Data Read ({data}) are not an entry of the banks {banks} (registers.yaml)"
     )
 
 

@@ -12,6 +12,12 @@
 #            Position, Bus Watchdog) are behaviour and live in dexbot/mockbus/servo.py.
 #   signed:  true for two's-complement items
 # Items are in the EEPROM area below `eeprom_end` (writable only with Torque Enable = 0).
+# Indirect Address/Data: the first bank at the SDK table's "Indirect Address 1"/"Indirect Data 1"
+# (`indirect_count` entries), further banks in `indirect_more` (addresses from the e-manual,
+# checked against the SDK's "Indirect Address Read"/"Indirect Data Read" where those lie outside
+# the first bank). `firmware_versions`: the Firmware Version(6) values a servo can be served with
+# (the first is `firmware_version`, the default); the control table is the SDK's for that
+# firmware (dexbot.servo.control_table).
 # Per model, `family` names the base and `items` overrides it; an item the model's SDK table does
 # not list is ignored. Values marked "family value" were not found in a model-specific table.
 
@@ -20,8 +26,11 @@ families:
     source: https://emanual.robotis.com/docs/en/dxl/x/xc330-m288/
     eeprom_end: 64
     firmware_version: 46   # fast sync/bulk read need X330 firmware >= 46 (e-manual, Protocol 2.0);
-                           # the SDK's default (non-"fw52") tables are the ones served
-    indirect_count: 20
+                           # served by default, with the SDK's default tables
+    firmware_versions: [46, 52]  # 52: the SDK's "_fw52" tables (Indirect Data 1-20 at 208-227,
+                                 # the current e-manual's layout, instead of 224-243)
+    indirect_count: 20     # Indirect Address/Data 1-20 (from the SDK's "Indirect Address 1",
+                           # "Indirect Data 1"); each Indirect Address takes 64 .. its last data byte
     baud_rates: {0: 9600, 1: 57600, 2: 115200, 3: 1000000, 4: 2000000, 5: 3000000, 6: 4000000}
     items:
       Model Number: {access: R}
@@ -80,7 +89,11 @@ families:
     source: https://emanual.robotis.com/docs/en/dxl/x/xm430-w350/
     eeprom_end: 64
     firmware_version: 46   # fast sync/bulk read need X430 firmware >= 45
-    indirect_count: 28
+    firmware_versions: [46]
+    indirect_count: 28     # Indirect Address/Data 1-28 at 168/224
+    indirect_more:         # the second bank, 29-56 (e-manual; Protocol 2.0 only): the SDK tables'
+      - {address: 578, data: 634, count: 28}  # "Indirect Address Read"/"Indirect Data Read";
+                           # every Indirect Address of both banks takes 64 .. 661
     baud_rates: {0: 9600, 1: 57600, 2: 115200, 3: 1000000, 4: 2000000, 5: 3000000, 6: 4000000,
                  7: 4500000}
     items:

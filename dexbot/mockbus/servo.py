@@ -222,7 +222,7 @@ class EmulatedServo(ControlTable):
     def write(self, address: int, data: bytes, *, check_only: bool = False) -> int:
         """WRITE `data` at `address`; returns the status error (nothing changes on an error)."""
         plan = self._write_plans.get((address, len(data)))
-        if plan is None or (plan.key is not None and plan.key != self.mem[self._ia]):
+        if plan is None or (plan.key is not None and plan.key != self.plans.indirect_version):
             plan = self.plans.write_plan(address, len(data))
         if plan.error:
             return plan.error
@@ -291,6 +291,8 @@ class EmulatedServo(ControlTable):
             values[name] = value
         if plan.frame:
             self._frame_cache = None
+        if plan.indirect_addresses:
+            self.plans.indirect_version += 1
         if (
             plan.goals
             and not values["Torque Enable"]

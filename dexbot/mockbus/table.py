@@ -39,7 +39,7 @@ class ControlTable:
         self.plans = AccessPlans(regmap, self.mem)
         self._read_plans: dict[tuple[int, int], ReadPlan] = self.plans.reads
         self._write_plans: dict[tuple[int, int], WritePlan] = self.plans.writes
-        self._ia = self.plans.indirect_address_bytes
+        self._indirect_addresses = frozenset(addr.name for addr, _ in regmap.indirect)
         present_items = tuple(regmap[name] for name in PRESENT_ITEMS)
         self._present_block = ItemPacker(present_items)
         self._baud_bps = 0  # the Baud Rate register's rate (kept by `_store`)
@@ -56,6 +56,8 @@ class ControlTable:
         name = item.name
         if name not in self._table_only:
             self._values[name] = value
+        if name in self._indirect_addresses:
+            self.plans.indirect_version += 1
         if name == "Baud Rate":  # (stored only here: a write of it waits in pending_baud)
             self._baud_bps = self.map.baud_rates.get(value, 0)
 
@@ -112,7 +114,7 @@ class ControlTable:
         table gets an access error (e-manual, Protocol 2.0 status errors: "read a value from an
         address that is ... not defined")."""
         plan = self._read_plans.get((address, length))
-        if plan is None or (plan.key is not None and plan.key != self.mem[self._ia]):
+        if plan is None or (plan.key is not None and plan.key != self.plans.indirect_version):
             plan = self.plans.read_plan(address, length)
         if plan.error:
             return plan.error, b""
