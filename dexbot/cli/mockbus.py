@@ -49,6 +49,13 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help="the servos' baud rate [bps] (default: the hand's servo map, 4000000 for LEAP)",
     )
     parser.add_argument(
+        "--firmware",
+        type=int,
+        default=None,
+        help="the Firmware Version the servos report, with its control table (X330: 46 or 52, "
+        "52 with Indirect Data at 208; default 46)",
+    )
+    parser.add_argument(
         "--wire-timing",
         action="store_true",
         help="emulate byte times at the baud rate (10 bits a byte) and Return Delay Time",
@@ -129,6 +136,7 @@ def run(args: argparse.Namespace) -> int:
         link=args.link,
         scene_options=scene_options,
         faults=faults,
+        firmware=args.firmware,
     )
     stop = threading.Event()
 
