@@ -38,6 +38,17 @@ def test_crc_equals_the_sdk_update_crc(data, start):
     assert p.crc16(data, start) == p.crc16_sdk(data, start)
 
 
+@settings(max_examples=300, deadline=None)
+@given(st.integers(0, 0xFC), st.integers(0, 0xFF),
+       st.binary(max_size=40) | st.binary(max_size=12).map(lambda b: b + b"\xff\xff\xfd" + b))
+def test_a_status_packet_is_the_general_packet_with_the_sdk_stuffing(servo_id, error, params):
+    """`status_packet`'s one-buffer build is `packet` of INST_STATUS + error + params, whose
+    stuffing and CRC are the SDK's (the data may hold FF FF FD)."""
+    pkt = p.status_packet(servo_id, error, params)
+    assert pkt == p.packet(servo_id, p.INST_STATUS, bytes([error]) + params)
+    assert list(pkt) == _sdk_stuffed(servo_id, p.INST_STATUS, bytes([error]) + params)
+
+
 def test_emanual_status_packets():
     """Status packets from the e-manual (Protocol 2.0): ping reply and read reply."""
     ping = p.status_packet(1, 0, bytes([0x06, 0x04, 0x26]))

@@ -29,6 +29,12 @@ from dexbot.mockbus import protocol as p
 from dexbot.mockbus.faults import FaultInjector
 from dexbot.mockbus.servo import EmulatedServo
 
+_READS = frozenset({
+    p.INST_PING, p.INST_READ, p.INST_SYNC_READ, p.INST_FAST_SYNC_READ, p.INST_BULK_READ,
+    p.INST_FAST_BULK_READ,
+})
+"""Instructions that only read: they leave no ID or baud rate change to take on."""
+
 
 class Reply(NamedTuple):
     """Bytes one servo puts on the wire, after waiting `delay_s` behind the previous reply.
@@ -113,9 +119,12 @@ class ServoChain:
                     replies.append(reply)
             return self._collided(replies)
         finally:
-            for servo in listening:
-                servo.apply_deferred()
-                self._booting = self._booting or servo.booting_until > now
+            if packet.instruction not in _READS:  # reads change no ID or baud rate
+                for servo in listening:
+                    if servo.pending_id is not None or servo.pending_baud is not None:
+                        servo.apply_deferred()
+            if packet.instruction == p.INST_REBOOT:  # (the only one that starts a boot)
+                self._booting = self._booting or any(s.booting_until > now for s in listening)
 
     @staticmethod
     def _collided(replies: list[Reply]) -> list[Reply]:

@@ -155,8 +155,18 @@ def packet(servo_id: int, instruction: int, params: bytes = b"") -> bytes:
 
 
 def status_packet(servo_id: int, error: int, params: bytes = b"") -> bytes:
-    """A status packet: instruction 0x55, the error byte, then `params`."""
-    return packet(servo_id, INST_STATUS, bytes([error]) + bytes(params))
+    """A status packet: instruction 0x55, the error byte, then `params` (the bytes `packet`
+    makes, built in one buffer: a reply of every read goes through here)."""
+    n = len(params) + 4  # LEN: instruction, error, parameters, CRC
+    buf = bytearray(HEADER)
+    buf += bytes((servo_id, n & 0xFF, n >> 8, INST_STATUS, error))
+    buf += params
+    if b"\xff\xff\xfd" in buf[7:]:  # stuffing needed (rare: the data holds FF FF FD)
+        return packet(servo_id, INST_STATUS, bytes([error]) + bytes(params))
+    crc = crc16(buf)
+    buf.append(crc & 0xFF)
+    buf.append(crc >> 8)
+    return bytes(buf)
 
 
 def fast_status_parts(
@@ -192,6 +202,10 @@ def fast_status_parts(
     return parts
 
 
+_FAST_HEADS: dict[int, tuple[bytes, int]] = {}
+"""Fast Sync/Bulk Read reply header and its CRC, by LEN."""
+
+
 def fast_status_packet(
     blocks: list[tuple[int, int, bytes]], declared_length: int | None = None
 ) -> bytes:
@@ -199,12 +213,16 @@ def fast_status_packet(
     `fast_status_parts` joined, built in one buffer (no blocks: no bytes)."""
     if not blocks:
         return b""
-    length = 1 + sum(len(data) + 4 for _, _, data in blocks)
-    if declared_length is not None:
-        length = declared_length
-    buf = bytearray(HEADER)
-    buf += bytes((BROADCAST_ID, length & 0xFF, (length >> 8) & 0xFF, INST_STATUS))
-    crc = crc16(buf)
+    if declared_length is None:
+        declared_length = 1 + sum(len(data) + 4 for _, _, data in blocks)
+    head = _FAST_HEADS.get(declared_length)
+    if head is None:  # the header and its CRC depend on the length only
+        frame = HEADER + bytes(
+            (BROADCAST_ID, declared_length & 0xFF, (declared_length >> 8) & 0xFF, INST_STATUS)
+        )
+        head = _FAST_HEADS[declared_length] = (frame, crc16(frame))
+    buf = bytearray(head[0])
+    crc = head[1]
     table = _CRC_WORD_TABLE
     for error, servo_id, data in blocks:
         start = len(buf)
