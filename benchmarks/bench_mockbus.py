@@ -9,14 +9,27 @@ dynamixel-sdk the same fast sync read also costs the SDK's own Python (~0.3-1 ms
 
 Cycle rate: GroupSyncWrite of Goal Position + GroupSyncRead.fastSyncRead through dynamixel-sdk,
 without and with wire timing (beside it the wire limit from the byte counts, 10 bits a byte,
-Return Delay Time 0, and the simulation's real-time factor).
+Return Delay Time 0, and the simulation's real-time factor). The plain SDK loop (issue 18's
+yardstick, in the style of the LEAP Hand API): GroupSyncWrite of all goal positions +
+GroupSyncRead (plain SYNC READ, 16 status packets) of position, velocity and current,
+free-running against `dexbot mockbus --wire-timing`; with it the mock's reply lateness (how long
+after its wire-timed moment a reply was written: the mock's own share of the cycle) from the
+status line, and physics steps per cycle.
+
+Breakdown (`--breakdown`, also printed first by default): the mock's CPU per part, in-process
+and hot, as thread CPU time (the minimum of repeated runs: robust to other processes on a busy
+machine, which stretch wall time but not a thread's CPU time): packet parsing, SYNC WRITE of 16
+goals, FAST SYNC READ and SYNC READ of 16 × 10 bytes from fresh and from stale present values
+(after a physics step), the present values of 16 servos, one physics step and its parts
+(MuJoCo's step, the servo model of 16).
 
 Both run idle and with `--load` CPU-bound processes beside them (default 2: what the test suite
 must survive on this 2-core machine). The mock bus runs as `dexbot mockbus` in its own process,
 servos in current-based position mode with torque on, so the physics works as in use.
-Last lines: mockbus_reply_p50_ms=<fast sync read, idle> and mockbus_cycle_hz=<idle, no wire timing>.
+Last lines: mockbus_reply_p50_ms=<fast sync read, idle>, mockbus_cycle_hz=<idle, no wire timing>
+and sdk_loop_hz=<the plain SDK loop against --wire-timing, idle>.
 
-    python benchmarks/bench_mockbus.py [--seconds 3] [--load 2] [--no-rate]
+    python benchmarks/bench_mockbus.py [--seconds 3] [--load 2] [--no-rate] [--breakdown]
 """
 
 from __future__ import annotations
@@ -32,9 +45,11 @@ import subprocess
 import sys
 import termios
 import time
+import timeit
 import tty
 from collections.abc import Callable, Iterator
 
+import mujoco
 import numpy as np
 from dynamixel_sdk import COMM_SUCCESS, GroupSyncRead, GroupSyncWrite, PacketHandler, PortHandler
 
@@ -206,9 +221,12 @@ def measure_latency(seconds: float, hand: Hand) -> dict[str, list[float]]:
     return out
 
 
-def measure_rate(wire_timing: bool, seconds: float, hand: Hand) -> tuple[float, float, int]:
+def measure_rate(
+    wire_timing: bool, seconds: float, hand: Hand, fast: bool = True
+) -> tuple[float, float, int, str]:
     """(cycles per second through dynamixel-sdk, the mock's real-time factor, cycles whose
-    read failed: the SDK's own ~34 ms timeout) over `seconds`."""
+    read failed: the SDK's own ~34 ms timeout, the mock's last reply-lateness p50/p99) over
+    `seconds`; `fast`: FAST SYNC READ, else plain SYNC READ (the plain SDK loop)."""
     with mock_bus_process(wire_timing) as (proc, path):
         port = PortHandler(path)
         _check(port.openPort() and port.setBaudRate(BAUD), f"open {path}")
@@ -218,6 +236,7 @@ def measure_rate(wire_timing: bool, seconds: float, hand: Hand) -> tuple[float, 
         read = GroupSyncRead(port, ph, *FAST_READ)
         for sid in IDS:
             read.addParam(sid)
+        transfer = read.fastSyncRead if fast else read.txRxPacket
         centre = hand.units.rad_to_ticks(np.full(hand.n_joints, 0.3))
         n, failed, t0 = 0, 0, time.perf_counter()
         while (now := time.perf_counter()) - t0 < seconds:
@@ -226,14 +245,75 @@ def measure_rate(wire_timing: bool, seconds: float, hand: Hand) -> tuple[float, 
             for sid in IDS:
                 write.addParam(sid, list(int(centre[sid] + offset).to_bytes(4, "little")))
             _check(write.txPacket() == COMM_SUCCESS, "sync write")
-            failed += read.fastSyncRead() != COMM_SUCCESS
+            failed += transfer() != COMM_SUCCESS
             n += 1
         rate = n / (time.perf_counter() - t0)
         port.closePort()
         proc.send_signal(signal.SIGINT)
         _, err = proc.communicate(timeout=30)
     factors = re.findall(r"real-time factor\s+([0-9.]+|nan)", err)
-    return rate, float(factors[-1]) if factors else float("nan"), failed
+    late = re.findall(r"reply late p50/p99 (\S+ us|-)", err)
+    return rate, float(factors[-1]) if factors else float("nan"), failed, (
+        late[-1] if late else "-")
+
+
+def sync_read_wire_limit_hz() -> tuple[float, int]:
+    """Cycles per second the line allows for the plain loop (16 status packets)."""
+    goal = p.packet(p.BROADCAST_ID, p.INST_SYNC_WRITE, bytes(4 + 16 * 5))
+    request = p.packet(p.BROADCAST_ID, p.INST_SYNC_READ, bytes(4 + 16))
+    replies = sum(len(p.status_packet(sid, 0, bytes(10))) for sid in IDS)
+    n = len(goal) + len(request) + replies
+    return 1.0 / wire_time_s(n, BAUD), n
+
+
+def _cpu_us(f: Callable[[], object], number: int = 300, repeat: int = 7) -> float:
+    """Thread CPU time of one call of `f` [µs], the minimum over `repeat` runs."""
+    best = min(timeit.repeat(f, number=number, repeat=repeat, timer=time.thread_time))
+    return best / number * 1e6
+
+
+def breakdown(hand: Hand) -> dict[str, float]:
+    """The mock's CPU per part [µs] (module docstring), in-process on a lock-step bus."""
+    bus = MockBus(hand)
+    for servo in bus.servos:
+        servo.write(A["Operating Mode"], bytes([5]))
+        servo.write(A["Goal Current"], (350).to_bytes(2, "little"))
+        servo.write(A["Torque Enable"], bytes([1]))
+    packets = _transactions(hand)
+    sync_write = packets["cycle (sync write + fast read)"][0][0]
+    fast = packets["fast sync read 16x10 B"][0][0]
+    plain = p.packet(p.BROADCAST_ID, p.INST_SYNC_READ,
+                     _le(FAST_READ[0], 2) + _le(FAST_READ[1], 2) + bytes(IDS))
+    parser = p.PacketParser()
+    inst = {name: next(parser.feed(raw)) for name, raw in
+            (("sync write", sync_write), ("fast", fast), ("plain", plain))}
+    chain, sim, bank = bus.chain, bus.sim, bus.bank
+    present = bus.servos[0].present
+
+    def stale(packet: p.Instruction) -> Callable[[], object]:
+        def run() -> object:
+            sim.steps += 1  # present values stale, as after a physics step
+            return chain.handle(packet, BAUD)
+        return run
+
+    def present_rows() -> object:
+        present.version += 1
+        return present.rows()
+
+    return {
+        "parse SYNC WRITE (94 B)": _cpu_us(lambda: list(parser.feed(sync_write))),
+        "parse FAST SYNC READ request (30 B)": _cpu_us(lambda: list(parser.feed(fast))),
+        "SYNC WRITE of 16 goals": _cpu_us(lambda: chain.handle(inst["sync write"], BAUD)),
+        "FAST SYNC READ 16x10 B, values fresh": _cpu_us(lambda: chain.handle(inst["fast"], BAUD)),
+        "FAST SYNC READ 16x10 B, after a step": _cpu_us(stale(inst["fast"])),
+        "SYNC READ 16x10 B, values fresh": _cpu_us(lambda: chain.handle(inst["plain"], BAUD)),
+        "SYNC READ 16x10 B, after a step": _cpu_us(stale(inst["plain"])),
+        "  of which: present values of 16": _cpu_us(present_rows),
+        "physics step (1 ms), all of it": _cpu_us(lambda: sim.step(), 200),
+        "  of which: MuJoCo mj_step": _cpu_us(lambda: mujoco.mj_step(sim.model, sim.data), 200),
+        "  of which: servo model of 16": _cpu_us(
+            lambda: bank.step(sim.horn_ticks, sim.horn_velocity, 1e-3), 200),
+    }
 
 
 def capacity(hand: Hand, seconds: float = 2.0) -> float:
@@ -260,9 +340,16 @@ def main() -> None:
     parser.add_argument("--seconds", type=float, default=3.0, help="per measurement [s]")
     parser.add_argument("--load", type=int, default=2, help="CPU-bound processes for 'loaded'")
     parser.add_argument("--no-rate", action="store_true", help="reply latency only")
+    parser.add_argument("--breakdown", action="store_true", help="the CPU breakdown only")
     args = parser.parse_args()
     hand = Hand.load("leap_hand")
-    print(f"machine: {os.cpu_count()} cores, {os.uname().sysname} {os.uname().release}")
+    print(f"machine: {os.cpu_count()} cores, {os.uname().sysname} {os.uname().release}, "
+          f"load average {os.getloadavg()[0]:.1f}")
+    print("\n== the mock's CPU per part (thread CPU time, in-process, hot) ==")
+    for name, us in breakdown(hand).items():
+        print(f"  {name:40s} {us:7.1f} us")
+    if args.breakdown:
+        return
     p50_idle = math.nan
     for load in (0, args.load):
         result: dict[str, list[float]] = {}
@@ -272,26 +359,40 @@ def main() -> None:
             print(f"  {name:32s} {_stats(samples)}")
         if not load:
             p50_idle = float(np.nanpercentile(result["fast sync read 16x10 B"], 50)) * 1e3
-    rate_idle = math.nan
+    rate_idle = sdk_loop = math.nan
     if not args.no_rate:
         limit, n_bytes = wire_limit_hz()
+        plain_limit, plain_bytes = sync_read_wire_limit_hz()
         print(f"\n16 servos, 4 Mbps, sync write goal + fast sync read 10 B: {n_bytes} bytes a "
               f"cycle; wire limit {limit:.1f} Hz")
         for load in (0, args.load):
             def rates(load: int = load) -> None:
                 nonlocal rate_idle
                 for wire in (False, True):
-                    rate, rtf, failed = measure_rate(wire, args.seconds, hand)
+                    rate, rtf, failed, late = measure_rate(wire, args.seconds, hand)
                     if not wire and not load:
                         rate_idle = rate
                     label = "with wire timing   " if wire else "without wire timing"
                     print(f"  cycle rate {label}: {rate:8.1f} Hz  ({rate / limit:5.1%} of the "
-                          f"wire limit; real-time factor {rtf:.2f}; {failed} reads failed)")
+                          f"wire limit; real-time factor {rtf:.2f}; {failed} reads failed; "
+                          f"replies late p50/p99 {late})")
+
+            def plain_loop(load: int = load) -> None:
+                nonlocal sdk_loop
+                rate, rtf, failed, late = measure_rate(True, args.seconds, hand, fast=False)
+                if not load:
+                    sdk_loop = rate
+                print(f"  plain SDK loop (sync write + SYNC READ), wire timing: {rate:8.1f} Hz  "
+                      f"({rate / plain_limit:5.1%} of its wire limit {plain_limit:.1f} Hz, "
+                      f"{plain_bytes} bytes a cycle; {1000.0 * rtf / rate:4.2f} physics steps "
+                      f"a cycle; {failed} reads failed; replies late p50/p99 {late})")
             _run("cycle rate through dynamixel-sdk", load, rates)
+            _run("plain SDK loop against dexbot mockbus --wire-timing", load, plain_loop)
         print(f"\nsimulation capacity (lock-step, 16 servos in mode 5): "
               f"{capacity(hand):5.1f}x real time")
     print(f"mockbus_reply_p50_ms={p50_idle:.3f}")
     print(f"mockbus_cycle_hz={rate_idle:.1f}")
+    print(f"sdk_loop_hz={sdk_loop:.1f}")
 
 
 if __name__ == "__main__":
