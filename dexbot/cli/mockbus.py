@@ -106,10 +106,15 @@ def task_scene(path: Path, hand: Hand) -> tuple[list[SceneObject], SceneOptions,
 def _status(bus: MockBus) -> None:
     on = sum(s.torque_on for s in bus.servos)
     expired = sum(s.watchdog_expired for s in bus.servos)
+    late = sorted(bus.server.lateness)  # the last 1000 replies: written after their time [s]
+    late_us = (
+        f"{late[len(late) // 2] * 1e6:.0f}/{late[(len(late) * 99) // 100] * 1e6:.0f} us"
+        if late else "-"
+    )
     print(
         f"sim {bus.time:9.3f} s  real-time factor {bus.real_time_factor:5.2f}  "
         f"capacity {bus.runner.capacity:5.1f}x  packets {bus.server.packets}  "
-        f"torque on {on}  watchdog expired {expired}",
+        f"torque on {on}  watchdog expired {expired}  reply late p50/p99 {late_us}",
         file=sys.stderr,
         flush=True,
     )
