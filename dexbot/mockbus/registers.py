@@ -192,12 +192,13 @@ def register_map(model_number: int, firmware_version: int | None = None) -> Regi
         banks += [(int(b["address"]), int(b["data"]), int(b["count"]))
                   for b in family.get("indirect_more", [])]
         _check_banks(spec.name, table, banks)
-    last_data = max((data + count - 1 for _, data, count in banks), default=0)
+    last_data = max((first + count - 1 for _, first, count in banks), default=0)
     indirect: list[tuple[Item, Item]] = []
-    for address, data, count in banks:
+    for address, first_data, count in banks:
         for k in range(count):
             n = len(indirect) + 1
-            data_item = Item(f"Indirect Data {n}", data + k, 1, True, False, 0, False, None)
+            data_item = Item(f"Indirect Data {n}", first_data + k, 1, True, False, 0, False,
+                             None)
             addr_item = Item(
                 f"Indirect Address {n}",
                 address + 2 * k,
@@ -221,7 +222,7 @@ def register_map(model_number: int, firmware_version: int | None = None) -> Regi
         baud_rates={int(k): int(v) for k, v in family["baud_rates"].items()},
         indirect=tuple(indirect),
         source=str(entry.get("source", family["source"])),
-        indirect_banks=tuple(sorted((data, data + count) for _, data, count in banks)),
+        indirect_banks=tuple(sorted((first, first + count) for _, first, count in banks)),
     )
 
 
