@@ -8,27 +8,26 @@ from __future__ import annotations
 import time
 
 import pytest
+from dynamixel_sdk import COMM_SUCCESS, PacketHandler
 from mockbus_tables import A
 
-from dexbot.mockbus import protocol as p
 from dexbot.mockbus.bus import MockBus
+from dexbot.mockbus.testing import InProcessPort
 from dexbot.servo.facts import WATCHDOG_UNIT_S
 
-
-def _packet(raw: bytes) -> p.Instruction:
-    (packet,) = p.PacketParser().feed(raw)
-    assert isinstance(packet, p.Instruction)
-    return packet
+SDK = PacketHandler(2.0)
 
 
 def _write(bus: MockBus, sid: int, name: str, value: int, size: int) -> None:
-    params = A[name].to_bytes(2, "little") + value.to_bytes(size, "little", signed=value < 0)
-    (reply,) = bus._handle(_packet(p.packet(sid, p.INST_WRITE, params)), None)
-    assert reply.data[8] == 0, f"write {name}: status error {reply.data[8]}"
+    """A WRITE through dynamixel-sdk, in the test's thread (the test owns the clock)."""
+    data = list(value.to_bytes(size, "little", signed=value < 0))
+    result, error = SDK.writeTxRx(InProcessPort(bus), sid, A[name], size, data)
+    assert (result, error) == (COMM_SUCCESS, 0), f"write {name}: {result}, status error {error}"
 
 
-def _ping(bus: MockBus, sid: int) -> list:
-    return bus._handle(_packet(p.packet(sid, p.INST_PING)), None)
+def _ping(bus: MockBus, sid: int) -> int:
+    """A PING through dynamixel-sdk: its communication result."""
+    return SDK.ping(InProcessPort(bus), sid)[1]
 
 
 def _armed(bus: MockBus, sid: int, units: int = 5) -> None:
@@ -68,13 +67,13 @@ def test_physics_catching_up_does_not_expire_a_fed_watchdog(leap_hand):
     _armed(bus, 2)
     for _ in range(3):
         clock.now += 0.080  # the physics did not run meanwhile (a stalled step) ...
-        _ping(bus, 2)  # ... so this instruction arrives while simulated time lags 80 ms
+        assert _ping(bus, 2) == COMM_SUCCESS  # ... arriving while simulated time lags 80 ms
         _catch_up(bus, clock.now)
         for _ in range(8):  # then the physics keeps pace for 80 ms, and the next one comes
             clock.now += 0.010
             _catch_up(bus, clock.now)
         assert bus.register(2, "Bus Watchdog") == 5, f"expired at t={bus.time:.3f} s"
-        _ping(bus, 2)
+        assert _ping(bus, 2) == COMM_SUCCESS
     for _ in range(12):  # now the host really is silent for longer than 100 ms
         clock.now += 0.010
         _catch_up(bus, clock.now)
@@ -124,8 +123,6 @@ def test_after_close_port_the_physics_runs_on_and_the_watchdog_fires(
 ):
     """A real-time chain whose port closed (an injected fault) keeps its time: the physics
     steps on and a servo whose host can no longer reach it is stopped by its Bus Watchdog."""
-    from dynamixel_sdk import COMM_SUCCESS
-
     from dexbot.mockbus.testing import sdk_port
 
     bus = mock_bus_factory(leap_hand, realtime=True)

@@ -35,7 +35,7 @@ from dexbot.errors import ConfigError, PortError
 from dexbot.mockbus.chain import Reply, ServoChain
 from dexbot.mockbus.faults import FaultInjector, ScheduledFault, parse_fault
 from dexbot.mockbus.present import PresentTable
-from dexbot.mockbus.protocol import CorruptPacket, Instruction
+from dexbot.mockbus.protocol import CorruptPacket, Instruction, PacketParser
 from dexbot.mockbus.pty_server import PtyServer
 from dexbot.mockbus.registers import register_map
 from dexbot.mockbus.servo import EmulatedServo
@@ -131,6 +131,7 @@ class MockBus:
             physics=self.runner if realtime else None,
         )
         self._started = False
+        self._answer_parser = PacketParser()  # `answer`'s framing (a packet may span calls)
 
     # -- life cycle ------------------------------------------------------------------------
     def start(self) -> MockBus:
@@ -239,6 +240,18 @@ class MockBus:
             self.chain.by_id(sid)  # raises naming the IDs that exist
         with self.lock:
             return self.faults.schedule(fault)
+
+    def answer(self, raw: bytes, host_baud: int | None = None) -> bytes:
+        """The chain's replies to the instruction bytes `raw`, in the caller's thread and at
+        once: no pty, no wire timing and no injected faults (those are the port server's).
+        For tests that keep time in their own hands (a clock of their own, an unstarted
+        real-time bus), through `testing.InProcessPort`. `host_baud`: the host's baud rate
+        [bps] (servos hear only packets at their own; None: all hear it)."""
+        out: list[bytes] = []
+        for packet in self._answer_parser.feed(raw):
+            with self.lock:
+                out += [reply.data for reply in self._handle(packet, host_baud)]
+        return b"".join(out)
 
     # -- internals -------------------------------------------------------------------------
     def _hardware_error(self, servo_id: int, bits: int) -> None:

@@ -7,6 +7,9 @@
             bus.faults.drop_replies(servo_id=3)
             bus.advance(0.1); bus.joint_positions()
 
+    port = InProcessPort(MockBus("leap_hand", clock=my_clock))   # no pty, no thread: the
+    PacketHandler(2.0).ping(port, 3)                             # test owns the time
+
 pytest: `from dexbot.mockbus.testing import mock_bus  # noqa: F401` in a test module (or list
 `dexbot.mockbus.testing` in a conftest's `pytest_plugins`) provides the `mock_bus` fixture
 (lock-step LEAP Hand bus, fresh per test) and `mock_bus_factory` (call it with `MockBus`
@@ -20,6 +23,8 @@ import sys
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from typing import Any
+
+from dynamixel_sdk import PortHandler
 
 from dexbot.errors import PortError
 from dexbot.mockbus.bus import MockBus
@@ -57,7 +62,7 @@ def sdk_port(
     """dynamixel-sdk's (PortHandler, PacketHandler) on the bus's port at `baud` [bps]
     (default: the servos' baud rate), its packet timeouts `timeout_margin_s` [s] longer than
     the SDK's own (PACKET_TIMEOUT_MARGIN_S), closed on exit."""
-    from dynamixel_sdk import PacketHandler, PortHandler
+    from dynamixel_sdk import PacketHandler
 
     port = PortHandler(bus.port)
     with_timeout_margin(port, timeout_margin_s)
@@ -88,6 +93,52 @@ def fast_thread_switching(interval_s: float = THREAD_SWITCH_INTERVAL_S) -> Itera
         yield
     finally:
         sys.setswitchinterval(previous)
+
+
+class InProcessPort(PortHandler):
+    """dynamixel-sdk's `PortHandler` whose bytes go to a mock bus in the caller's thread
+    (`MockBus.answer`) instead of a serial port: the SDK's own packet handling, unmodified,
+    with no pty, no serving thread and no wall-clock wait, so a test that moves the bus's
+    clock itself (an unstarted real-time bus, a fake clock) talks the real protocol. A reply
+    is there as soon as the instruction is written; none (a servo that does not answer) is a
+    timeout at once. No wire timing, no injected faults (the port server's)."""
+
+    def __init__(self, bus: MockBus, baud: int | None = None) -> None:
+        super().__init__(f"in-process:{id(bus):x}")
+        self.bus = bus
+        self.baudrate = baud if baud is not None else bus.servos[0].baud_bps
+        self.is_open = True
+        self._rx = bytearray()
+
+    def openPort(self) -> bool:
+        self.is_open = True
+        return True
+
+    def closePort(self) -> None:
+        self.is_open = False
+
+    def clearPort(self) -> None:
+        self._rx.clear()
+
+    def setBaudRate(self, baudrate: int) -> bool:
+        self.baudrate = baudrate
+        return True
+
+    def getBytesAvailable(self) -> int:
+        return len(self._rx)
+
+    def readPort(self, length: int) -> bytes:
+        out = bytes(self._rx[:length])
+        del self._rx[:length]
+        return out
+
+    def writePort(self, packet: Any) -> int:
+        data = bytes(packet)
+        self._rx += self.bus.answer(data, self.baudrate)
+        return len(data)
+
+    def isPacketTimeout(self) -> bool:
+        return not self._rx  # everything the servos said is there already
 
 
 @contextmanager
