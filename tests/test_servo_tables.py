@@ -52,6 +52,21 @@ def test_model_number_lookup_and_aliases():
     assert set(REQUIRED) <= set(supported_models())
 
 
+@pytest.mark.parametrize("model", [1240, 1230, 1200, 1190])  # the X330 models dexbot knows
+def test_firmware_52_tables_differ_from_the_default_only_in_indirect_data(model):
+    """The SDK's `_fw52` table, parsed here, against its default table parsed by the SDK:
+    the same items at the same addresses, but for Indirect Data (224 -> 208); firmware below
+    52, or a model without such a table, keeps the default table."""
+    default, fw52 = control_table(model), control_table(model, 52)
+    assert fw52.file_name == default.file_name.replace(".model", "_fw52.model")
+    assert set(fw52.registers) == set(default.registers)
+    moved = {n for n in default.registers if default[n] != fw52[n]}
+    assert moved == {"Indirect Data 1", "Indirect Data Write", "Indirect Data Read"}
+    assert (default["Indirect Data 1"].address, fw52["Indirect Data 1"].address) == (224, 208)
+    assert control_table(model, 46) == default
+    assert control_table(1020, 52).file_name == "xm430_w350.model"  # X430: one table
+
+
 def test_known_facts_of_xc330_m288():
     spec = servo_spec("XC330-M288-T")
     assert spec.torque_constant_Nm_per_A == pytest.approx(0.5167, abs=1e-4)  # FACTS.md
