@@ -21,7 +21,7 @@ from dexbot.batch.sweep import SweepError, load_sweep, sweep_from_dict
 from dexbot.batch.tree import get_path, parse_path
 from dexbot.batch.worker import ERROR, OK, VariantOutcome, VariantRunner
 from dexbot.paths import configs_dir
-from dexbot.robot.hand import resolve_hand_dir
+from dexbot.robot.hand import Hand, resolve_hand_dir
 from dexbot.task import load_task
 
 REPO = Path(__file__).resolve().parents[1]
@@ -263,6 +263,25 @@ def _fake_trajectory(tmp_path):
     task = load_task(BASE)
     options = PlanOptions(max_frames=3)
     return to_trajectory(hand, task, plan_task(task, hand, options), options)
+
+
+def test_a_hand_that_attaches_another_urdf_travels_with_it(tmp_path):
+    """hardware/leap_wrist attaches ../leap_hand/leap_hand.urdf: the bundle carries both
+    folders, and the hand loads from the bundle alone (18 joints, the same description)."""
+    hands = tmp_path / "hands"
+    for name in ("leap_wrist", "leap_hand"):
+        shutil.copytree(resolve_hand_dir(name), hands / name)
+    reference = Hand.load(hands / "leap_wrist")
+    bundle = HandBundle.pack(hands / "leap_wrist")
+    names = {f for f, _ in bundle.files}
+    assert {"leap_wrist/servo_map.yaml", "leap_hand/leap_hand.urdf"} <= names
+    assert bundle.hand_path == "leap_wrist" and bundle.name == "leap_wrist"
+    shutil.rmtree(hands)
+    folder = bundle.write(tmp_path / "worker")
+    hand = Hand.load(folder)
+    assert hand.n_joints == reference.n_joints == 18
+    assert hand.joint_names == reference.joint_names
+    assert np.array_equal(hand.mj_model.body_mass, reference.mj_model.body_mass)
 
 
 def test_the_journal_never_claims_an_incomplete_plan(tmp_path):
