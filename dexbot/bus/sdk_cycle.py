@@ -1,189 +1,224 @@
-"""One bus cycle on the wire, prepared once: the SYNC WRITE of the goals and the FAST SYNC READ.
-
-Everything that does not change from cycle to cycle is built when the layout is known: the
-packets' headers, the request packet (constant), the reply's buffer and its structured views,
-and the CRC tables. Per cycle only the goal bytes are written into the packet, its CRC is
-looked up, and the reply is read into its buffer and checked in place; no Python loop runs over
-the bytes (dynamixel-sdk's CRC, stuffing and reply parsing are Python loops: ~0.3 ms a cycle).
-
-CRC-16 (polynomial 0x8005, init 0, no reflection) is linear over GF(2) for a fixed length: the
-CRC of a message is the XOR over its positions p of T[p, byte_p], where T[p, v] is the CRC of v
-at p followed by zeros. The tables are built from dynamixel-sdk's own `updateCRC` (its 256
-single-byte values) and `tests/test_bus_sdk_cycle.py` checks them against it. A goal that would
-need byte stuffing (the bytes FF FF FD inside the packet) is built by the SDK's `addStuffing`
-instead; the reply of a fast sync read is not stuffed (the SDK does not unstuff it either).
-"""
+"""One cycle of `SdkBus`: the SYNC WRITE of the goals and the FAST SYNC READ of the read block
+through the prepared packets (`dexbot.bus.sdk_packets`), the one fallback to SYNC READ, and the
+decoding into SI. The fourth layer of `SdkBus`."""
 
 from __future__ import annotations
 
-import os
-import select
 import time
-from typing import Any
 
 import numpy as np
-from dynamixel_sdk import PacketHandler
+from dynamixel_sdk import COMM_RX_CORRUPT
 
-HEADER = b"\xff\xff\xfd\x00"
-BROADCAST_ID = 0xFE
-INST_STATUS = 0x55
-INST_SYNC_READ = 0x82
-INST_SYNC_WRITE = 0x83
-INST_FAST_SYNC_READ = 0x8A
-_STUFF = b"\xff\xff\xfd"
-
-
-def byte_table(ph: PacketHandler) -> np.ndarray:
-    """The SDK's CRC table (256,) uint16: the CRC of each single byte from 0."""
-    return np.array([ph.updateCRC(0, [v], 1) for v in range(256)], dtype=np.uint16)
+from dexbot.bus.base import Command, Feedback
+from dexbot.bus.sdk_packets import INST_SYNC_WRITE, sdk_packet, write_all
+from dexbot.bus.sdk_port import _PORT_ERRORS, _result_error
+from dexbot.bus.sdk_registers import SdkRegisters
+from dexbot.errors import BusError, BusTimeoutError, PortError
+from dexbot.servo.facts import STATUS_ALERT, VOLTAGE_UNIT_V
 
 
-class Crc16:
-    """CRC-16 of messages of one length, by table (see the module docstring)."""
+class SdkCycle(SdkRegisters):
+    """The cycle layer of `SdkBus`."""
 
-    def __init__(self, length: int, table: np.ndarray):
-        self.length = length
-        t = np.zeros((length, 256), dtype=np.uint16)
-        row = table.astype(np.uint16)
-        for p in range(length - 1, -1, -1):  # T[p] is T[p + 1] pushed through one zero byte
-            t[p] = row
-            row = ((row << 8) & 0xFFFF) ^ table[row >> 8]
-        self._t = t
-        self._pos = np.arange(length)
+    def _goal_params(self, cmd: Command, buf: np.ndarray) -> None:
+        """Fill `buf` (the SYNC WRITE records) with `cmd`'s goals, checked by the guard."""
+        self.guard.check(cmd)
+        if buf is self._write_buf:  # the cycle's own buffer: its field views, made once
+            pos, cur = self._write_pos, self._write_cur
+        else:
+            names = buf.dtype.names or ()
+            pos = buf["pos"] if "pos" in names else None
+            cur = buf["cur"] if "cur" in names else None
+        if pos is not None:
+            pos[...] = self.codec.goal_ticks(cmd.position_rad)
+        if cur is not None:
+            cur[...] = self.codec.goal_current_raw(cmd.current_A)
 
-    def __call__(self, data: np.ndarray) -> int:
-        """The CRC of `data` (uint8, `length` bytes)."""
-        return int(np.bitwise_xor.reduce(self._t[self._pos, data]))
-
-
-def sdk_packet(ph: PacketHandler, inst: int, params: list[int]) -> bytes:
-    """A broadcast instruction packet built by the SDK's own stuffing and CRC."""
-    packet = [0xFF, 0xFF, 0xFD, 0x00, BROADCAST_ID, 0, 0, inst, *params, 0, 0]
-    length = len(params) + 3
-    packet[5], packet[6] = length & 0xFF, length >> 8
-    packet = ph.addStuffing(packet)
-    total = packet[5] + (packet[6] << 8) + 7
-    crc = ph.updateCRC(0, packet, total - 2)
-    packet[total - 2], packet[total - 1] = crc & 0xFF, crc >> 8
-    return bytes(packet[:total])
-
-
-class SyncWritePacket:
-    """The SYNC WRITE of `records` (a structured array: each servo's ID, then its goal bytes)
-    to `address`: the packet built in place per cycle."""
-
-    def __init__(self, ph: PacketHandler, address: int, records: np.ndarray, table: np.ndarray):
-        self.ph = ph
-        self.address = address
-        self.records = records
-        self.data_length = records.dtype.itemsize - 1
-        n_params = 4 + records.nbytes
-        self.head = [address & 0xFF, address >> 8, self.data_length & 0xFF, self.data_length >> 8]
-        total = 10 + n_params
-        self._buf = np.zeros(total, dtype=np.uint8)
-        self._buf[:7] = [*HEADER, BROADCAST_ID, (n_params + 3) & 0xFF, (n_params + 3) >> 8]
-        self._buf[7] = INST_SYNC_WRITE
-        self._buf[8:12] = self.head
-        self._params = self._buf[12 : 12 + records.nbytes]
-        self._src = records.view(np.uint8).reshape(-1)
-        self._crc = Crc16(total - 2, table)
-
-    def build(self) -> bytes:
-        """The packet for the records' present contents (stuffed by the SDK where needed)."""
-        b = self._buf
-        self._params[:] = self._src
-        crc = self._crc(b[:-2])
-        b[-2], b[-1] = crc & 0xFF, crc >> 8
-        data = b.tobytes()
-        if data.find(_STUFF, 5, len(data) - 2) >= 0:  # the SDK's stuffing region
-            return sdk_packet(self.ph, INST_SYNC_WRITE, self.head + self._src.tolist())
-        return data
-
-
-class FastReadPacket:
-    """The (FAST) SYNC READ of `length` bytes at `address` from `ids`: the request (constant),
-    and the fast reply read into a buffer whose structured view holds the blocks
-    (err, id, data…, crc) with the layout's `block_dtype`."""
-
-    def __init__(
-        self,
-        ph: PacketHandler,
-        address: int,
-        length: int,
-        ids: list[int],
-        block_dtype: np.dtype,
-        table: np.ndarray,
-    ):
-        params = [address & 0xFF, address >> 8, length & 0xFF, length >> 8, *ids]
-        self.request = sdk_packet(ph, INST_FAST_SYNC_READ, params)
-        self.sync_request = sdk_packet(ph, INST_SYNC_READ, params)
-        n = len(ids)
-        self.expected = 8 + n * (length + 4)
-        reply_len = self.expected - 7
-        self.head = HEADER + bytes([BROADCAST_ID, reply_len & 0xFF, reply_len >> 8, INST_STATUS])
-        self.buf = np.zeros(self.expected, dtype=np.uint8)
-        self._view = memoryview(self.buf)  # type: ignore[arg-type]
-        self.blocks = np.frombuffer(self.buf, dtype=block_dtype, count=n, offset=8)
-        self.fields = {name: self.blocks[name] for name in block_dtype.names or ()}
-        self.ids = np.array(ids, dtype=np.uint8)
-        self._crc = Crc16(self.expected - 2, table)
-        self.got = 0
-
-    def receive(self, fd: int, timeout_s: float) -> bool:
-        """Read the reply from `fd` within `timeout_s` [s] (bytes before a packet header are
-        dropped); True if it is whole and sound: the expected header and length, its CRC, and
-        the blocks' IDs in order. `got` is the number of bytes read (kept in `buf`)."""
-        view, expected = self._view, self.expected
-        want = expected  # what the reply's LEN announces, once its header is in (≤ expected)
-        got = 0
-        deadline = time.perf_counter() + timeout_s
-        while got < want:
-            remaining = deadline - time.perf_counter()
-            if remaining <= 0 or not select.select([fd], [], [], remaining)[0]:
-                break
-            n = os.readv(fd, [view[got:want]])
-            if n == 0:
-                raise OSError(f"fd {fd} reports readiness to read but returned no data")
-            got += n
-            if got >= 4 and view[:4] != HEADER:
-                got = self._resync(got)
-            if got >= 7:
-                want = min(expected, max(11, (int(self.buf[5]) | int(self.buf[6]) << 8) + 7))
-        self.got = got
-        if got != expected or view[:8] != self.head:
-            return False
-        b = self.buf
-        if self._crc(b[:-2]) != int(b[-2]) | (int(b[-1]) << 8):
-            return False
-        return bool(np.array_equal(self.fields["id"], self.ids))
-
-    def _resync(self, got: int) -> int:
-        """Drop the bytes before the first packet header (all but the last 3 if there is none)."""
-        data = bytes(self._view[:got])
-        idx = data.find(HEADER[:3], 1)
-        keep = data[idx:] if idx >= 0 else data[-3:]
-        self.buf[: len(keep)] = np.frombuffer(keep, dtype=np.uint8)
-        return len(keep)
-
-    def received(self) -> bytes:
-        """The bytes of the last reply read."""
-        return bytes(self._view[: self.got])
-
-
-def write_all(fd: int, data: Any, timeout_s: float = 1.0) -> None:
-    """Write all of `data` to `fd` (opened non-blocking, as pyserial opens a port): a full
-    output buffer is waited on, for at most `timeout_s` [s] in all (then TimeoutError)."""
-    view = memoryview(data)
-    deadline: float | None = None
-    while view:
+    def write(self, cmd: Command) -> None:
+        """One SYNC WRITE of the goals: the packet prepared at connect, its goal bytes and CRC
+        filled in (`dexbot.bus.sdk_packets.SyncWritePacket`)."""
+        self._goal_params(cmd, self._write_buf)
+        port = self._port()
+        data = self._writer.build()
         try:
-            n = os.write(fd, view)
-        except BlockingIOError:
-            n = 0
-        view = view[n:]
-        if view:
-            now = time.perf_counter()
-            deadline = now + timeout_s if deadline is None else deadline
-            if now >= deadline:
-                raise TimeoutError(f"could not write {len(view)} bytes within {timeout_s} s")
-            select.select([], [fd], [], deadline - now)
+            write_all(port.ser.fileno(), data, self._write_timeout_s)
+        except _PORT_ERRORS as exc:
+            raise PortError(f"sync write: port {self.config.port} failed: {exc!r}") from exc
+
+    def sync_write_packet(self, cmd: Command) -> bytes:
+        """The exact SYNC WRITE instruction packet `write(cmd)` sends (stuffed, with CRC)."""
+        buf = self._write_buf.copy()
+        self._goal_params(cmd, buf)
+        params = [self.write_address & 0xFF, self.write_address >> 8]
+        params += [self.write_length & 0xFF, self.write_length >> 8, *buf.tobytes()]
+        return sdk_packet(self.ph, INST_SYNC_WRITE, params)
+
+    @property
+    def _write_timeout_s(self) -> float:
+        """How long a cycle's packet may wait for room in the port's output buffer [s]."""
+        return max(0.1, self._read_timeout_ms() * 1e-3)
+
+    def _read_timeout_ms(self) -> float:
+        if self.config.read_timeout_s is not None:
+            return self.config.read_timeout_s * 1e3
+        return (2.0 * self.wire_time() + 0.002) * 1e3
+
+    def read(self) -> Feedback:
+        return self._decode(self._read_fields())
+
+    def _read_fields(self) -> dict[str, np.ndarray]:
+        """One read of the read block (fast, falling back to sync read): the blocks' fields."""
+        if not self.fast:
+            return self._sync_read()
+        try:
+            fields = self._fast_read()
+        except PortError:
+            raise
+        except BusError as exc:
+            return self._fast_failed(exc)
+        self._fast_failures = 0
+        return fields
+
+    def _fast_failed(self, cause: BusError) -> dict[str, np.ndarray]:
+        """A fast sync read failed: after `fast_fallback_after` failures in a row, try SYNC
+        READ; if it works, keep it (said in the notes) and return its blocks; else re-raise.
+        The one fallback, at connect and during a run."""
+        self._fast_failures += 1
+        if self._fast_failures < self.config.fast_fallback_after:
+            raise cause
+        self._fast_failures = 0
+        try:
+            fields = self._sync_read()
+        except PortError:
+            raise
+        except BusError as exc:
+            if not self._opened_read:  # the first read at connect: neither works
+                self.fast = False
+                raise BusError(
+                    f"neither fast sync read ({cause}) nor sync read ({exc}) works on "
+                    f"{self.config.port}"
+                ) from exc
+            raise  # fast read stays on
+        self.fast = False
+        self._notes.append(
+            f"fast sync read failed {self.config.fast_fallback_after} times in a row "
+            f"({cause}); switched to sync read"
+        )
+        self._info = self._make_info()
+        return fields
+
+    def _fast_read(self) -> dict[str, np.ndarray]:
+        """One FAST SYNC READ: the prepared request, the reply read into its buffer and checked
+        there (`dexbot.bus.sdk_packets.FastReadPacket`); its blocks' fields (views)."""
+        port = self._port()
+        reader = self._reader
+        try:
+            port.ser.reset_input_buffer()  # what the SDK's txPacket does before each packet
+            write_all(port.ser.fileno(), reader.request, self._write_timeout_s)
+            ok = reader.receive(port.ser.fileno(), self._read_timeout_ms() * 1e-3)
+        except _PORT_ERRORS as exc:
+            raise PortError(f"fast sync read: port {self.config.port} failed: {exc!r}") from exc
+        if ok:
+            self._opened_read = True
+            return reader.fields
+        raise self._diagnose_fast(reader.received(), reader.expected)
+
+    def _diagnose_fast(self, data: bytes, expected: int) -> BusError:
+        """Name what went wrong with a fast reply: silent servo, bad block, short packet."""
+        length = self.read_length
+        timeout = self._read_timeout_ms()
+        if not data:
+            return BusTimeoutError(f"fast sync read: no reply within {timeout:.1f} ms")
+        good: list[int] = []
+        if len(data) >= 8:
+            crc = self.ph.updateCRC(0, list(data[:8]), 8)
+            pos = 8
+            for sid in self.ids:
+                end = pos + length + 4
+                if end > len(data):
+                    break
+                crc = self.ph.updateCRC(crc, list(data[pos : end - 2]), length + 2)
+                if data[pos + 1] != sid or int.from_bytes(data[end - 2 : end], "little") != crc:
+                    return BusError(
+                        f"fast sync read: the block of servo ID {sid} is corrupt (CRC or ID "
+                        f"mismatch); blocks before it were intact: {good}"
+                    )
+                crc = self.ph.updateCRC(crc, list(data[end - 2 : end]), 2)
+                good.append(sid)
+                pos = end
+        missing = [sid for sid in self.ids if sid not in good]
+        if missing and len(data) < expected:
+            return BusTimeoutError(
+                f"fast sync read: reply cut short after {len(data)} of {expected} bytes within "
+                f"{timeout:.1f} ms; servo ID {missing[0]} did not answer (answered: {good})"
+            )
+        if len(data) == expected and data[4] == 0xFE and not missing:
+            return BusError(
+                f"fast sync read: reply blocks from IDs {list(data[9 :: length + 4])}; "
+                f"expected {self.ids}"
+            )
+        text = self.ph.getTxRxResult(COMM_RX_CORRUPT)
+        return BusError(f"fast sync read: {text} ({len(data)} of {expected} bytes)")
+
+    def _sync_read(self) -> dict[str, np.ndarray]:
+        """One SYNC READ (a status packet per servo, through the SDK), as the same fields."""
+        port = self._port()
+        result = self._call(
+            "sync read request",
+            self.ph.syncReadTx,
+            port,
+            self.read_address,
+            self.read_length,
+            self._ids_list,
+            self.n,
+            False,
+        )
+        exc = _result_error("sync read request", result, 0, self.ph)
+        if exc is not None:
+            raise exc
+        port.setPacketTimeoutMillis(self._read_timeout_ms())
+        n, length = self.n, self.read_length
+        blocks = np.zeros(n, dtype=self.block_dtype)
+        raw = blocks.view(np.uint8).reshape(n, length + 4)
+        for k, sid in enumerate(self.ids):
+            data, result, error = self._call(
+                f"sync read of servo ID {sid}", self.ph.readRx, port, sid, length
+            )
+            exc = _result_error(f"sync read of servo ID {sid}", result, error, self.ph)
+            if exc is not None:
+                raise exc
+            if len(data) != length:
+                raise BusError(f"sync read of servo ID {sid}: {len(data)} bytes; expected {length}")
+            raw[k, 0], raw[k, 1] = error, sid
+            raw[k, 2 : 2 + length] = data
+        self._opened_read = True
+        return {name: blocks[name] for name in self.block_dtype.names or ()}
+
+    def _decode(self, rec: dict[str, np.ndarray]) -> Feedback:
+        """The blocks' register values in SI (new arrays: a Feedback is the caller's to keep)."""
+        now = time.perf_counter()
+        errors = rec["err"]
+        if (errors & 0x7F).any():
+            k = int(np.flatnonzero(errors & 0x7F)[0])
+            raise BusError(
+                f"read of servo ID {self.ids[k]}: {self.ph.getRxPacketError(int(errors[k]))}"
+            )
+        alert = (errors & STATUS_ALERT) != 0
+        if "hw" in rec:
+            hw = rec["hw"].astype(np.int64)
+        else:
+            hw = np.zeros(self.n, dtype=np.int64)
+            for j in np.flatnonzero(alert).tolist():
+                hw[j] = self._read_reg(self.ids[j], "Hardware Error Status")
+        expired = rec["wdog"] < 0 if "wdog" in rec else self._none_expired
+        return Feedback(
+            watchdog_expired=expired,
+            position_rad=self.codec.position_rad(rec["pos"]),
+            velocity_rad_s=self.codec.velocity_rad_s(rec["vel"]),
+            current_A=self.codec.current_A(rec["cur"]),
+            hardware_error=hw,
+            alert=alert,
+            voltage_V=rec["volt"] * VOLTAGE_UNIT_V,
+            temperature_C=rec["temp"].astype(float),
+            time_s=now,
+        )

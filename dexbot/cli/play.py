@@ -24,22 +24,10 @@ import numpy as np
 from dexbot.bus.base import Command, TorqueMode
 from dexbot.bus.sdk_bus import SdkBus, SdkBusConfig
 from dexbot.driver.interrupts import deferred, trace_phase
-from dexbot.driver.playback import (
-    END_ACTIONS,
-    OVERRUN_ACTIONS,
-    REST_POSES,
-    PlaybackConfig,
-    PlaybackResult,
-    resample,
-)
-from dexbot.driver.safety import (
-    CommandLimiter,
-    LimitAction,
-    ReadbackLimits,
-    TrajectoryRefusedError,
-    ValidationReport,
-    validate_stream,
-)
+from dexbot.driver.limiter import CommandLimiter, LimitAction, validate_stream
+from dexbot.driver.monitor import ReadbackLimits
+from dexbot.driver.resample import resample
+from dexbot.driver.result import PlaybackResult
 from dexbot.driver.session import (
     DEFAULT_WATCHDOG_MS,
     SIM_PACKET_TIMEOUT_S,
@@ -49,6 +37,8 @@ from dexbot.driver.session import (
     play,
     prepare,
 )
+from dexbot.driver.settings import END_ACTIONS, OVERRUN_ACTIONS, REST_POSES, PlaybackConfig
+from dexbot.driver.trajectory_check import TrajectoryRefusedError, ValidationReport
 from dexbot.errors import DexbotError
 
 MODES = {

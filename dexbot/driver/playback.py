@@ -36,18 +36,17 @@ confirmed. The result, the log's end record and the exit status come from the sa
 from __future__ import annotations
 
 import contextlib
-import enum
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
 from dexbot.bus.base import Bus, Command, Feedback, FloatArray, TorqueMode
 from dexbot.driver.clock import Clock, Deadlines, MissBudget, SimulatedClock, WallClock
+from dexbot.driver.comm_budget import CommBudget
 from dexbot.driver.interrupts import deferred, received, signal_name, trace_phase
-from dexbot.driver.interrupts import exit_status as signal_exit_status
+from dexbot.driver.limiter import CommandLimiter, LimitAction, LimiterResult, validate_stream
 from dexbot.driver.log import (
     FLAG_COMM_OK,
     FLAG_DEADLINE_MISS,
@@ -57,22 +56,20 @@ from dexbot.driver.log import (
     RunStats,
     cycle_dtype,
 )
+from dexbot.driver.monitor import FeedbackMonitor, WatchdogExpiredError
 from dexbot.driver.resample import min_jerk_ramp, resample
-from dexbot.driver.safety import (
-    CommandLimiter,
-    CommBudget,
-    FeedbackMonitor,
-    LimitAction,
-    LimiterResult,
-    ReadbackLimits,
-    TrajectoryRefusedError,
-    ValidationReport,
-    Violation,
-    WatchdogExpiredError,
-    validate_stream,
+from dexbot.driver.result import EXIT_FAULT, PlaybackResult
+from dexbot.driver.settings import (
+    END_ACTIONS,
+    OVERRUN_ACTIONS,
+    REST_POSES,
+    EndAction,
+    PlaybackConfig,
+    RestPose,
 )
 from dexbot.driver.source import Target, TargetSource, TrajectorySource
 from dexbot.driver.torque import TorqueModel
+from dexbot.driver.trajectory_check import TrajectoryRefusedError, ValidationReport, Violation
 from dexbot.errors import (
     BusError,
     ConfigError,
@@ -81,15 +78,19 @@ from dexbot.errors import (
     SafetyError,
     ServoFaultError,
 )
+from dexbot.robot import Hand
 
 __all__ = [
     "END_ACTIONS",
+    "EXIT_FAULT",
+    "OVERRUN_ACTIONS",
     "REST_POSES",
     "Clock",
     "EndAction",
     "PlaybackConfig",
     "PlaybackResult",
     "Player",
+    "RestPose",
     "SimulatedClock",
     "WallClock",
     "min_jerk_ramp",
@@ -97,199 +98,8 @@ __all__ = [
 ]
 
 
-class _Choice(str, enum.Enum):
-    """A string-valued choice that prints as its value (enum.StrEnum is Python ≥ 3.11)."""
-
-    def __str__(self) -> str:
-        return str(self.value)
-
-    def __format__(self, spec: str) -> str:
-        return format(str(self.value), spec)
-
-
-class EndAction(_Choice):
-    """What the hand does at the end of a stream, on a signal or after a fault (then torque
-    off): ramp to the rest pose and hold it, hold where it is, or (internal: a communication
-    fault, an expired watchdog, a hand that never moved) torque off at once."""
-
-    REST = "rest"
-    HOLD = "hold"
-    OFF = "off"
-
-
-class RestPose(_Choice):
-    """The rest pose of EndAction.REST: where the hand started, all zeros, or the first target."""
-
-    START = "start"
-    ZERO = "zero"
-    FIRST = "first"
-
-
-END_ACTIONS = (EndAction.REST.value, EndAction.HOLD.value)
-"""The end actions a user may choose."""
-REST_POSES = tuple(p.value for p in RestPose)
-OVERRUN_ACTIONS = ("warn", "stop")
-EXIT_FAULT = 2
-"""Exit status of a run that did not complete (refused, fault, torque off not confirmed)."""
 STATS_BATCH = 256
 """Cycle records accounted for in `RunStats` at a time."""
-
-
-@dataclass(frozen=True)
-class PlaybackConfig:
-    """Playback settings (SI units).
-
-    rate_hz: stream rate [Hz]; None picks the highest the bus sustains, at most max_rate_hz
-        (`Player._probe_rate`: trials of probe_cycles paced cycles holding still; a trial passes
-        when the work_percentile-th percentile of a cycle's work is ≤ work_fraction × the
-        period and its deadline misses are within the miss budget).
-    miss_budget: the deadline misses allowed, as a fraction of the cycles of every window of
-        miss_window cycles (at least one per window), checked during the whole run; on_overrun:
-        "warn" (a note, once, and the count in the result) or "stop" (a fault: the on_fault
-        action, then torque off) when a window goes over it.
-    on_limit: clamp or stop on a goal outside the limits; step_factor: allowed goal step per
-        cycle as a fraction of velocity limit × period, in (0, 1] (1: a goal never moves faster
-        than the joint's velocity limit).
-    end / on_fault: EndAction.REST (ramp to the `rest` pose: "start" = where the hand was,
-        "zero", "first" = the first target) or EndAction.HOLD (hold for hold_s [s]), then torque
-        off; the strings "rest" and "hold" are taken too.
-    ramp_speed_rad_s [rad/s]: peak joint speed of the ramps (in and out), ramp_min_s [s].
-    start_tolerance_rad [rad]: how far outside its limits a joint may start (else refuse).
-    spin_s [s]: busy-wait before each deadline for timing precision (0: sleep only).
-    realtime: False runs the cycles back to back without waiting for deadlines (a lock-step
-        simulation, or tests of the logic); the rate then sets the steps, not the timing.
-    """
-
-    rate_hz: float | None = None
-    max_rate_hz: float = 1000.0
-    probe_cycles: int = 100
-    work_percentile: float = 99.0
-    work_fraction: float = 0.85
-    miss_budget: float = 0.01
-    miss_window: int = 500
-    on_overrun: str = "warn"
-    on_limit: LimitAction = LimitAction.CLAMP
-    step_factor: float = 1.0
-    readback: ReadbackLimits = field(default_factory=ReadbackLimits)
-    max_consecutive_comm_errors: int = 5
-    max_comm_errors: int = 50
-    end: EndAction | str = EndAction.REST
-    on_fault: EndAction | str = EndAction.HOLD
-    rest: RestPose | str = RestPose.START
-    hold_s: float = 0.3
-    ramp_speed_rad_s: float = 0.5
-    ramp_min_s: float = 0.3
-    start_tolerance_rad: float = 0.05
-    progress: bool = True
-    spin_s: float = 0.0001
-    realtime: bool = True
-
-    def __post_init__(self) -> None:
-        kinds: tuple[tuple[str, type[enum.Enum], tuple[str, ...]], ...] = (
-            ("end", EndAction, END_ACTIONS),
-            ("on_fault", EndAction, END_ACTIONS),
-            ("rest", RestPose, REST_POSES),
-        )
-        for key, kind, allowed in kinds:
-            value = getattr(self, key)
-            if value not in allowed:
-                raise ConfigError(f"PlaybackConfig.{key}={value!r}; expected one of {allowed}")
-            object.__setattr__(self, key, kind(value))
-        if self.on_overrun not in OVERRUN_ACTIONS:
-            raise ConfigError(
-                f"PlaybackConfig.on_overrun={self.on_overrun!r}; expected one of {OVERRUN_ACTIONS}"
-            )
-        if not (0 < self.work_fraction <= 1 and 50 <= self.work_percentile <= 100):
-            raise ConfigError(
-                f"work_fraction={self.work_fraction}, work_percentile={self.work_percentile}; "
-                "expected 0 < fraction ≤ 1 and a percentile in [50, 100]"
-            )
-        if not (0 <= self.miss_budget < 1 and self.miss_window >= 10 and self.probe_cycles >= 10):
-            raise ConfigError(
-                f"miss_budget={self.miss_budget}, miss_window={self.miss_window}, probe_cycles="
-                f"{self.probe_cycles}; expected 0 ≤ budget < 1, a window ≥ 10 and ≥ 10 cycles"
-            )
-        if self.rate_hz is not None and not 0 < self.rate_hz <= 10_000:
-            raise ConfigError(f"rate_hz={self.rate_hz}; expected 0 < rate ≤ 10000 Hz")
-        if not 0 < self.max_rate_hz <= 10_000:
-            raise ConfigError(f"max_rate_hz={self.max_rate_hz}; expected 0 < rate ≤ 10000 Hz")
-        if not self.ramp_speed_rad_s > 0:
-            raise ConfigError(f"ramp_speed_rad_s={self.ramp_speed_rad_s}; expected > 0")
-        if not 0 < self.step_factor <= 1.0:
-            raise ConfigError(
-                f"step_factor={self.step_factor}; expected 0 < factor ≤ 1 (a goal step beyond "
-                "velocity limit × period would command motion faster than the limit)"
-            )
-        if not (math.isfinite(self.hold_s) and 0 <= self.hold_s <= 60):
-            raise ConfigError(f"hold_s={self.hold_s}; expected 0 ≤ hold ≤ 60 s")
-
-
-@dataclass
-class PlaybackResult:
-    """How a playback went: the one outcome behind the printed summary, the log's end record
-    and the exit status."""
-
-    reason: str  # "completed", "interrupted", "refused" or "fault"
-    message: str
-    error: BaseException | None
-    rate_hz: float
-    cycles: int
-    play_cycles: int
-    planned_play_cycles: int
-    deadline_misses: int
-    period_p50_s: float
-    period_p99_s: float
-    period_max_s: float
-    max_tracking_error_rad: float
-    max_tracking_joint: str | None
-    max_tracking_t_s: float
-    comm_errors: int
-    limited: dict[str, int]
-    torque_off: bool
-    log_path: str | None
-    notes: list[str] = field(default_factory=list)
-    port_opened: bool = True
-    signal: int | None = None  # the first signal received, if any
-    stats: RunStats | None = None
-
-    @property
-    def ok(self) -> bool:
-        return self.reason == "completed" and self.torque_off and self.signal is None
-
-    @property
-    def exit_status(self) -> int:
-        """0 when the plan ran to its end with torque off confirmed; 128 + the signal's number
-        when a signal stopped it (130 SIGINT, 143 SIGTERM, 129 SIGHUP); else 2."""
-        if self.signal is not None:
-            return signal_exit_status(self.signal)
-        return 0 if self.ok else EXIT_FAULT
-
-    def lines(self, notes: bool = True) -> list[str]:
-        """A human summary, without the final status line (nothing when no port was opened);
-        `notes=False` leaves out the notes (for a caller that echoed them as they came)."""
-        if not self.port_opened:
-            return []
-        out = []
-        if self.planned_play_cycles:
-            out.append(
-                f"streamed {self.play_cycles}/{self.planned_play_cycles} frames at "
-                f"{self.rate_hz:.0f} Hz ({self.cycles} cycles in all)"
-            )
-        if self.stats is not None:
-            out += self.stats.lines(self.rate_hz if math.isfinite(self.rate_hz) else None)
-        if notes:
-            out += [f"note: {n}" for n in self.notes]
-        if self.log_path:
-            out.append(f"log: {self.log_path}")
-        return out
-
-    def status_line(self) -> str:
-        """The last line: the outcome and the state the hand was left in."""
-        if not self.port_opened:
-            state = "nothing was sent (the port was never opened)"
-        else:
-            state = "torque off" if self.torque_off else "torque off NOT confirmed"
-        return f"{self.reason}: {self.message}; {state}"
 
 
 class DeadlineOverrunError(SafetyError):
@@ -312,7 +122,7 @@ class Player:
     def __init__(
         self,
         bus: Bus,
-        hand: Any,
+        hand: Hand,
         torque_model: TorqueModel,
         config: PlaybackConfig | None = None,
         log: CycleLog | None = None,

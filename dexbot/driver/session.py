@@ -37,8 +37,11 @@ from dexbot.bus.base import TorqueMode
 from dexbot.bus.sdk_bus import SdkBus, SdkBusConfig
 from dexbot.driver.interrupts import Interrupted, deferred, pending
 from dexbot.driver.log import CycleLog
-from dexbot.driver.playback import PlaybackConfig, PlaybackResult, Player
-from dexbot.driver.safety import (
+from dexbot.driver.playback import Player
+from dexbot.driver.result import PlaybackResult
+from dexbot.driver.settings import PlaybackConfig
+from dexbot.driver.torque import TorqueModel
+from dexbot.driver.trajectory_check import (
     HandMismatchError,
     TrajectoryRefusedError,
     ValidationReport,
@@ -47,11 +50,11 @@ from dexbot.driver.safety import (
     read_trajectory,
     validate_trajectory,
 )
-from dexbot.driver.torque import TorqueModel
 from dexbot.errors import ConfigError, HandDescriptionError
 from dexbot.paths import hardware_dir
 from dexbot.robot import Hand
 from dexbot.robot.hand import DEFAULT_HAND, SERVO_MAP_FILE
+from dexbot.trajectory import Trajectory
 
 DEFAULT_WATCHDOG_MS = 100
 """The servos' Bus Watchdog on a real port [ms]: they stop 100 ms after the host falls silent."""
@@ -109,7 +112,7 @@ class PlayRequest:
 class Prepared:
     """A plan checked against the hand it will play on, ready to stream."""
 
-    traj: Any
+    traj: Trajectory
     hand: Hand
     mode: TorqueMode
     model: TorqueModel

@@ -1,4 +1,4 @@
-"""The prepared bus cycle (`dexbot.bus.sdk_cycle`) against dynamixel-sdk itself: the table CRC
+"""The prepared bus cycle (`dexbot.bus.sdk_packets`) against dynamixel-sdk itself: the table CRC
 is the SDK's `updateCRC`, the prepared SYNC WRITE is the packet the SDK's stuffing and CRC
 build, the prepared requests are the SDK's `syncReadTx` packets, and the reply reader accepts
 exactly the sound replies (on a pipe: no timing involved except for a reply that never
@@ -16,7 +16,7 @@ from hypothesis import strategies as st
 
 from dexbot.bus.base import Command
 from dexbot.bus.sdk_bus import SdkBus, SdkBusConfig
-from dexbot.bus.sdk_cycle import Crc16, FastReadPacket, SyncWritePacket, byte_table
+from dexbot.bus.sdk_packets import Crc16, FastReadPacket, SyncWritePacket, byte_table
 
 PH = PacketHandler(2.0)
 TABLE = byte_table(PH)
