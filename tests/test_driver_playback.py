@@ -470,8 +470,7 @@ def test_the_rate_is_probed_on_the_bus(leap_hand, tmp_path):
 
 
 def test_a_rate_too_low_for_the_bus_watchdog_is_refused(leap_hand, tmp_path):
-    bus = FakeBus(leap_hand, MODE, start_rad=plan(leap_hand)[1][0])
-    bus._info = dataclasses.replace(bus.info, watchdog_s=0.1)
+    bus = FakeBus(leap_hand, MODE, start_rad=plan(leap_hand)[1][0], watchdog_s=0.1)
     result, bus, _ = run(leap_hand, tmp_path, bus, config=fast_config(rate_hz=20.0))
     assert result.reason == "refused" and "Bus Watchdog of 100 ms" in result.message
     assert not any(s.torque for s in bus.sent) and not bus.torque.any()

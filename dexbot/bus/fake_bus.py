@@ -49,7 +49,9 @@ class FakeBus(Bus):
         tau_s: float = 0.01,
         faults: FakeFaults | None = None,
         readback: Callable[[int, Feedback], Feedback] | None = None,
+        watchdog_s: float | None = None,
     ):
+        """`watchdog_s`: the Bus Watchdog time the fake reports [s] (None: off)."""
         self.hand = hand
         self.mode = mode
         self.codec = RawCodec(hand, mode)
@@ -77,6 +79,7 @@ class FakeBus(Bus):
             layout="none",
             latency="not applicable",
             wire_time_s=0.0,
+            watchdog_s=watchdog_s,
         )
 
     @property
