@@ -141,7 +141,10 @@ class FastReadPacket:
             remaining = deadline - time.perf_counter()
             if remaining <= 0 or not select.select([fd], [], [], remaining)[0]:
                 break
-            n = os.readv(fd, [view[got:want]])
+            try:
+                n = os.readv(fd, [view[got:want]])
+            except BlockingIOError:  # a spurious wake-up of the non-blocking port: wait again
+                continue
             if n == 0:
                 raise OSError(f"fd {fd} reports readiness to read but returned no data")
             got += n
