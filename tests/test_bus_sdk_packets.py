@@ -158,6 +158,8 @@ def test_a_sound_reply_is_taken_in_place(bus):
     np.testing.assert_array_equal(reader.fields["id"], bus.ids)
     assert reader.blocks.tobytes() == data[8:]
     assert _receive(reader, b"\x00\x12\xff" + data)  # bytes before the header are dropped
+    stale = bytes([0xFF, 0xFF, 0xFD, 0x00, 4, 14, 0, 0x55, 0, *range(10), 0x12, 0x34])
+    assert _receive(reader, stale + data)  # a late status packet of servo 4 is skipped
 
 
 def test_an_unsound_reply_is_refused_and_kept_for_the_diagnosis(bus):

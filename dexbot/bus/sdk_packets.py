@@ -148,7 +148,9 @@ class FastReadPacket:
             if n == 0:
                 raise OSError(f"fd {fd} reports readiness to read but returned no data")
             got += n
-            if got >= 4 and view[:4] != HEADER:
+            # Not this reply's header (a stray byte, or a late status packet of another ID, e.g.
+            # of a sync read cut short a cycle before): drop up to the next header.
+            while got >= 5 and (view[:4] != HEADER or self.buf[4] != BROADCAST_ID):
                 got = self._resync(got)
             if got >= 7:
                 want = min(expected, max(11, (int(self.buf[5]) | int(self.buf[6]) << 8) + 7))
@@ -161,7 +163,8 @@ class FastReadPacket:
         return bool(np.array_equal(self.fields["id"], self.ids))
 
     def _resync(self, got: int) -> int:
-        """Drop the bytes before the first packet header (all but the last 3 if there is none)."""
+        """Drop the bytes before the next packet header after the first byte (all but the last
+        3 if there is none)."""
         data = bytes(self._view[:got])
         idx = data.find(HEADER[:3], 1)
         keep = data[idx:] if idx >= 0 else data[-3:]
