@@ -35,7 +35,7 @@ from dexbot.errors import ConfigError, PortError
 from dexbot.mockbus.chain import Reply, ServoChain
 from dexbot.mockbus.faults import FaultInjector, ScheduledFault, parse_fault
 from dexbot.mockbus.present import PresentTable
-from dexbot.mockbus.protocol import CorruptPacket, Instruction
+from dexbot.mockbus.protocol import CorruptPacket, Instruction, PacketParser
 from dexbot.mockbus.pty_server import PtyServer
 from dexbot.mockbus.registers import register_map
 from dexbot.mockbus.servo import EmulatedServo
@@ -64,6 +64,9 @@ class MockBus:
         clock: the servos' own time [s] (Bus Watchdog, boot after REBOOT); default: simulated
             time in lock-step, `time.perf_counter() * speed` in real time (module docstring).
         faults: fault specifications to schedule (`FaultInjector.schedule`, `parse_fault`).
+        firmware: the Firmware Version(6) every servo reports, with that firmware's control
+            table (X330: 46, or 52 with Indirect Data at 208; `registers.yaml`); None: each
+            family's default (46).
     """
 
     def __init__(
@@ -79,6 +82,7 @@ class MockBus:
         scene_options: SceneOptions | None = None,
         clock: Callable[[], float] | None = None,
         faults: Sequence[ScheduledFault | str] = (),
+        firmware: int | None = None,
     ) -> None:
         self.hand = hand if isinstance(hand, Hand) else Hand.load(
             hand if isinstance(hand, str) else Path(hand)
@@ -106,7 +110,7 @@ class MockBus:
             [s.servo_id for s in servos],
         )
         for i, js in enumerate(servos):
-            regmap = register_map(js.spec.model_number)
+            regmap = register_map(js.spec.model_number, firmware)
             eeprom = {
                 "ID": js.servo_id,
                 "Baud Rate": regmap.baud_value(baud_bps),
@@ -127,6 +131,7 @@ class MockBus:
             physics=self.runner if realtime else None,
         )
         self._started = False
+        self._answer_parser = PacketParser()  # `answer`'s framing (a packet may span calls)
 
     # -- life cycle ------------------------------------------------------------------------
     def start(self) -> MockBus:
@@ -235,6 +240,18 @@ class MockBus:
             self.chain.by_id(sid)  # raises naming the IDs that exist
         with self.lock:
             return self.faults.schedule(fault)
+
+    def answer(self, raw: bytes, host_baud: int | None = None) -> bytes:
+        """The chain's replies to the instruction bytes `raw`, in the caller's thread and at
+        once: no pty, no wire timing and no injected faults (those are the port server's).
+        For tests that keep time in their own hands (a clock of their own, an unstarted
+        real-time bus), through `testing.InProcessPort`. `host_baud`: the host's baud rate
+        [bps] (servos hear only packets at their own; None: all hear it)."""
+        out: list[bytes] = []
+        for packet in self._answer_parser.feed(raw):
+            with self.lock:
+                out += [reply.data for reply in self._handle(packet, host_baud)]
+        return b"".join(out)
 
     # -- internals -------------------------------------------------------------------------
     def _hardware_error(self, servo_id: int, bits: int) -> None:
