@@ -190,6 +190,7 @@ class SceneOptions(TypedDict, total=False):
     timestep: float
     motors: bool
     table_friction: float | None
+    base_free: bool
 
 
 class HandPlacement(TypedDict):
@@ -241,6 +242,7 @@ def build_scene(
     timestep: float = DEFAULT_TIMESTEP_S,
     motors: bool = False,
     table_friction: float | None = None,
+    base_free: bool = False,
 ) -> mujoco.MjSpec:
     """The scene as an `MjSpec` (call `.compile()` for the `MjModel`).
 
@@ -253,6 +255,9 @@ def build_scene(
         motors: add a motor actuator (gear 1, unlimited) per hand joint.
         table_friction: the table's sliding friction with everything (priority 2); None:
             MuJoCo's default geom friction 1, combined by the larger value.
+        base_free: the hand's root on a free joint `BASE_JOINT` with armature
+            `BASE_ARMATURE` on its six dofs (a moving wrist: the caller drives it through
+            `qfrc_applied`, `dexbot.sim.task_physics.BaseDriver`).
     """
     if not (math.isfinite(timestep) and 0 < timestep <= 0.01):
         raise ConfigError(f"timestep: expected 0 < timestep <= 0.01 s, found {timestep}")
@@ -278,6 +283,8 @@ def build_scene(
     if quat.shape != (4,) or not abs(np.linalg.norm(quat) - 1.0) < 1e-6:
         raise ConfigError(f"hand_quat: expected a unit quaternion (w, x, y, z), found {hand_quat}")
     root.quat = quat
+    if base_free:
+        root.add_freejoint(name=BASE_JOINT).armature = BASE_ARMATURE
 
     for servo in hand.servos:  # the URDF's <dynamics> give way to the servo map's values
         joint = spec.joint(servo.joint)
@@ -341,6 +348,12 @@ def build_scene(
             )
     return spec
 
+
+BASE_JOINT = "hand_base_free"
+"""The free joint of a moving hand base (`build_scene(base_free=True)`)."""
+BASE_ARMATURE = 100.0
+"""Armature of each dof of a moving base [kg, kg·m²]: the arm's inertia, so that the hand's own
+forces barely move the base the driver accelerates."""
 
 TABLE_PRIORITY = 2
 """Geom priority of a table given its own friction (above an object's priority 1)."""

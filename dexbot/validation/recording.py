@@ -20,7 +20,7 @@ from dexbot.bus.base import Feedback
 from dexbot.driver.playback import PlaybackResult
 from dexbot.errors import DexbotError
 from dexbot.robot import Hand
-from dexbot.sim.task_physics import ObjectMonitor, TaskPhysics
+from dexbot.sim.task_physics import BaseDriver, ObjectMonitor, TaskPhysics
 from dexbot.task.model import Task
 from dexbot.validation.plan_reference import PlanReference
 from dexbot.validation.result import ValidationOptions, ValidationResult
@@ -48,6 +48,7 @@ class Recorder:
     spring_length: list[float] = field(default_factory=list)
     plan_contacts: list[bool] = field(default_factory=list)
     last_cap: FloatArray | None = None
+    base: BaseDriver | None = None  # the moving base's driver, if the wrist moves
 
     def sample(self, fb: Feedback) -> None:
         m = self.monitor

@@ -16,8 +16,10 @@ plan's first torques, and released when the first frame of the plan is written; 
 runs with simulated time. The measured window is the plan (τ from t₀ to t_end) and the end hold
 after it (the last frame held for `hold_s`; the object should stay at the last planned pose).
 
-What is sampled each cycle is in `dexbot.validation.recording`; the summary numbers and the
-definitions of `dropped` and `slipped` in `dexbot.validation.result`.
+On a moving wrist (a plan with `wrist_pos`/`wrist_quat` that move) the hand base is driven
+along the plan's base poses (`dexbot.sim.task_physics.BaseDriver`) and its largest pose error
+is reported. What is sampled each cycle is in `dexbot.validation.recording`; the summary
+numbers and the definitions of `dropped` and `slipped` in `dexbot.validation.result`.
 """
 
 from __future__ import annotations
@@ -36,7 +38,7 @@ from dexbot.driver.safety import TrajectoryRefusedError, align_to_hand, validate
 from dexbot.driver.torque import TorqueModel
 from dexbot.errors import BusError, DexbotError, TrajectoryError
 from dexbot.robot import Hand
-from dexbot.sim.task_physics import ObjectMonitor, TaskPhysics
+from dexbot.sim.task_physics import BaseDriver, ObjectMonitor, TaskPhysics
 from dexbot.task.loader import task_from_plan_header
 from dexbot.task.model import Task
 from dexbot.trajectory import Trajectory
@@ -113,8 +115,11 @@ def validate(
     report = validate_trajectory(traj, hand, source=source)
     if not report.ok:
         raise TrajectoryRefusedError(report)
-    physics = TaskPhysics.for_task(task, hand)
+    physics = TaskPhysics.for_task(task, hand, moving_base=traj.moving_base)
     ref = PlanReference(traj, hand, task)
+    wrist = ((traj.t, traj.wrist_pos, traj.wrist_quat)
+             if traj.moving_base and traj.wrist_pos is not None and traj.wrist_quat is not None
+             else None)
     t, q, qd, u = align_to_hand(traj, hand)
     if not options.torque:
         u = np.zeros_like(u)
@@ -128,7 +133,7 @@ def validate(
     t_wall = time.perf_counter()
     notes: list[str] = []
     for attempt in range(1, CONNECT_ATTEMPTS + 1):
-        playback, recorder = _run(physics, options, ref, hand, t, q, qd, u)
+        playback, recorder = _run(physics, options, ref, hand, t, q, qd, u, wrist)
         failed_at_connect = (
             not recorder.tau
             and playback.reason == "fault"
@@ -152,6 +157,9 @@ def validate(
     result = validation_result(
         source, task, options, hand, playback, recorder, ref, physics, t, wall
     )
+    if recorder.base is not None:
+        result.base_pos_err_m = recorder.base.max_pos_err_m
+        result.base_rot_err_rad = recorder.base.max_rot_err_rad
     result.clipped_Nm = clipped_Nm
     result.notes = notes
     return result
@@ -167,13 +175,17 @@ def _run(
     q: FloatArray,
     qd: FloatArray,
     u: FloatArray,
+    wrist: tuple[FloatArray, FloatArray, FloatArray] | None = None,
 ) -> tuple[PlaybackResult, Recorder]:
-    """One playback of (t, q, qd, u) on a fresh simulated hand, recorded."""
+    """One playback of (t, q, qd, u) on a fresh simulated hand, recorded; `wrist`: the plan's
+    frame times and base poses (t, wrist_pos, wrist_quat) to drive a moving base along."""
     links = list(dict.fromkeys(ref.contact_links[c] for c in ref.contact_ids))
     mode = options.mode
     with execution(physics, options) as ex:
         monitor = ObjectMonitor(physics, ex.sim)
         recorder = Recorder(monitor=monitor, ref=ref, links=links)
+        if wrist is not None:
+            recorder.base = BaseDriver(physics, ex.sim, monitor, *wrist)
         model = TorqueModel.for_hand(hand, mode if mode is not None else servo_mode(hand))
         config = PlaybackConfig(
             rate_hz=options.rate_hz,
