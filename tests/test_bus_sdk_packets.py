@@ -1,4 +1,4 @@
-"""The prepared bus cycle (`dexbot.bus.sdk_cycle`) against dynamixel-sdk itself: the table CRC
+"""The prepared bus cycle (`dexbot.bus.sdk_packets`) against dynamixel-sdk itself: the table CRC
 is the SDK's `updateCRC`, the prepared SYNC WRITE is the packet the SDK's stuffing and CRC
 build, the prepared requests are the SDK's `syncReadTx` packets, and the reply reader accepts
 exactly the sound replies (on a pipe: no timing involved except for a reply that never
@@ -16,7 +16,7 @@ from hypothesis import strategies as st
 
 from dexbot.bus.base import Command
 from dexbot.bus.sdk_bus import SdkBus, SdkBusConfig
-from dexbot.bus.sdk_cycle import Crc16, FastReadPacket, SyncWritePacket, byte_table
+from dexbot.bus.sdk_packets import Crc16, FastReadPacket, SyncWritePacket, byte_table
 
 PH = PacketHandler(2.0)
 TABLE = byte_table(PH)
@@ -158,6 +158,8 @@ def test_a_sound_reply_is_taken_in_place(bus):
     np.testing.assert_array_equal(reader.fields["id"], bus.ids)
     assert reader.blocks.tobytes() == data[8:]
     assert _receive(reader, b"\x00\x12\xff" + data)  # bytes before the header are dropped
+    stale = bytes([0xFF, 0xFF, 0xFD, 0x00, 4, 14, 0, 0x55, 0, *range(10), 0x12, 0x34])
+    assert _receive(reader, stale + data)  # a late status packet of servo 4 is skipped
 
 
 def test_an_unsound_reply_is_refused_and_kept_for_the_diagnosis(bus):
