@@ -343,3 +343,20 @@ def test_an_address_nobody_answers_is_one_line_at_once():
     with pytest.raises(BatchError, match=f"--address 127.0.0.1:{port}: no Ray head answers"):
         check_reachable(f"127.0.0.1:{port}")  # closed now: refused
     check_reachable("auto")  # Ray's own forms pass through
+
+
+def test_a_killed_batchs_half_written_files_are_removed_when_the_folder_is_opened(tmp_path):
+    """SIGKILL during an atomic write leaves `NAME.xxxx.partial` (never renamed into place): the
+    next batch on the folder removes it once it holds the lock, and keeps everything else."""
+    from dexbot.batch.index import PLANS
+
+    out = tmp_path / "out"
+    (out / PLANS).mkdir(parents=True)
+    stale = [out / "index.csv.k3j2.partial", out / PLANS / "abc.npz.x9.partial"]
+    for path in stale:
+        path.write_bytes(b"half")
+    kept = out / PLANS / "abc.npz"
+    kept.write_bytes(b"complete")
+    with BatchDir(out):
+        assert not any(path.exists() for path in stale)
+    assert kept.read_bytes() == b"complete"

@@ -121,12 +121,20 @@ class BatchDir:
             self._lock_fh = None
             raise BatchDirError(f"output folder {self.root} is in use by another `dexbot batch`; "
                                 "expected one batch per folder") from None
+        self._remove_stale_partials()
         self._load()
         self._journal = open(self.root / JOURNAL, "a", encoding="utf-8")
         return self
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+    def _remove_stale_partials(self) -> None:
+        """Files `atomic_write` left half-written when a batch was killed outright (SIGKILL, a
+        lost machine): never renamed into place, so never taken as complete; removed once the
+        folder's lock is ours (no other batch is writing them)."""
+        for stale in (*self.root.glob("*.partial"), *(self.root / PLANS).glob("*.partial")):
+            stale.unlink(missing_ok=True)
 
     def close(self) -> None:
         if self._journal is not None:
