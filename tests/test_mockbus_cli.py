@@ -46,7 +46,12 @@ def _start(*args: str) -> tuple[subprocess.Popen, str]:
 
 def _stop(proc: subprocess.Popen) -> tuple[int, str]:
     proc.send_signal(signal.SIGINT)
-    _, err = proc.communicate(timeout=120)  # a loaded host: seconds to wind the physics down
+    try:
+        _, err = proc.communicate(timeout=120)  # a loaded host: seconds to wind the physics down
+    except subprocess.TimeoutExpired:
+        proc.kill()  # never leave a mock bus behind the test
+        _, err = proc.communicate()
+        pytest.fail(f"dexbot mockbus did not end within 120 s of SIGINT; stderr: {err[-2000:]}")
     return proc.returncode, err
 
 
