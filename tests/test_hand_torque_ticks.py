@@ -99,3 +99,10 @@ def test_dexbot_plan_says_the_ticks_and_warns_on_a_stiff_hand(tmp_path, capsys):
               or ("fewer than" in line and "P gain 800" in line)]
     assert warned, captured.err
     assert all(line.startswith("warning: joint ") for line in warned)
+    # the dry run of the same plan on the same hand says the same, before anything is sent
+    code = main(["play", str(out), "--hand", str(stiff.folder), "--dry-run"])
+    dry = capsys.readouterr().out
+    assert code == 0
+    summary = [ln for ln in captured.out.splitlines() if "goal offsets (mode 5)" in ln]
+    assert summary and summary[0].strip() in dry
+    assert sum(ln.startswith("warning: joint ") for ln in dry.splitlines()) == len(warned)

@@ -20,6 +20,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from dexbot.bus.base import Command, TorqueMode
 from dexbot.bus.sdk_bus import SdkBus, SdkBusConfig
@@ -40,6 +41,8 @@ from dexbot.driver.session import (
 from dexbot.driver.settings import END_ACTIONS, OVERRUN_ACTIONS, REST_POSES, PlaybackConfig
 from dexbot.driver.trajectory_check import TrajectoryRefusedError, ValidationReport
 from dexbot.errors import DexbotError
+from dexbot.robot.stiffness import torque_ticks
+from dexbot.trajectory import Trajectory
 
 MODES = {
     "current-position": TorqueMode.CURRENT_POSITION,
@@ -315,7 +318,24 @@ def dry_run(
         action = "refused (--on-limit stop)" if config.on_limit is LimitAction.STOP else "clamped"
         lines.append(f"command stream: {len(check.violations)} run(s) of goals would be {action}:")
         lines += [f"  {v}" for v in check.violations]
+    base = _base_poses(prepared.traj, len(q))
+    ticks_report = torque_ticks(hand, u, q, base)
+    lines.append(ticks_report.summary() + ("" if base is not None else
+                 " (a plan without wrist arrays: gravity taken with the base at the origin)"))
+    lines += [f"warning: {w}" for w in ticks_report.warnings]
     first = Command(stream.position_rad[0], stream.current_A[0])
     packet = bus.sync_write_packet(first)
     lines.append(f"first sync write ({len(packet)} bytes): {packet.hex(' ')}")
     return "\n".join(lines), check
+
+
+def _base_poses(traj: Trajectory, frames: int) -> np.ndarray | None:
+    """The hand base's world pose per plan frame (4×4) from the plan's wrist arrays, or None
+    (identity) for a file without them."""
+    if traj.wrist_pos is None or traj.wrist_quat is None or len(traj.wrist_pos) != frames:
+        return None
+    H = np.tile(np.eye(4), (frames, 1, 1))
+    w, x, y, z = np.asarray(traj.wrist_quat, dtype=float).T
+    H[:, :3, :3] = Rotation.from_quat(np.stack([x, y, z, w], axis=1)).as_matrix()
+    H[:, :3, 3] = traj.wrist_pos
+    return H

@@ -88,7 +88,8 @@ def torque_ticks(hand: Hand, u: ArrayLike, q: ArrayLike | None = None,
                  base: ArrayLike | None = None, min_ticks: float = MIN_TICKS) -> TorqueTicks:
     """The planned torques `u` [N·m] ((frames, n) or (n,), the hand's joint order) as goal
     ticks of their mode-5 offset u/k. With the planned joint angles `q` (same shape) and the
-    base pose `base` (4×4, default identity), the contact part u − G(q) is measured too (G from
+    base pose `base` (4×4, or one per frame (frames, 4, 4) for a moving wrist; default
+    identity), the contact part u − G(q) is measured too (G from
     the hand's casadi gravity), else all of u. A joint in mode 5 whose contact torque is
     significant (`LOADED_FRACTION`) but fewer than `min_ticks` ticks is warned about; so is a
     loaded joint in position mode (3), which does not realise torque at all."""
@@ -104,8 +105,13 @@ def torque_ticks(hand: Hand, u: ArrayLike, q: ArrayLike | None = None,
             raise ConfigError(f"torque_ticks: expected joint angles of shape {u.shape} [rad], "
                               f"found {q.shape}")
         H = np.eye(4) if base is None else np.asarray(base, dtype=float)
+        if H.shape == (4, 4):
+            H = np.broadcast_to(H, (len(q), 4, 4))
+        if H.shape != (len(q), 4, 4) or not np.all(np.isfinite(H)):
+            raise ConfigError(f"torque_ticks: expected a base pose 4×4 or ({len(q)}, 4, 4), "
+                              f"found shape {H.shape}")
         gravity = hand.kinematics.gravity
-        G = np.array([np.asarray(gravity(H, qk)).ravel() for qk in q])
+        G = np.array([np.asarray(gravity(Hk, qk)).ravel() for Hk, qk in zip(H, q, strict=True)])
         contact = u - G
     k = position_stiffness(hand)
     ticks_per_rad = np.asarray(hand.units.ticks_per_rad, dtype=float)
