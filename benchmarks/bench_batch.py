@@ -1,53 +1,62 @@
-"""Batch throughput on Ray: variants per minute with 1 and 2 workers, and Ray's cost per variant.
+"""Batch throughput on Ray: variants per minute with 1 and 2 workers, Ray's cost per variant,
+and where a variant's time goes on its worker.
 
-The same variants (default: drag_box_light over 4 masses × 3 frictions, the whole task, validated
-in process) are run three ways, each into a fresh output folder and each from cold worker state
-(no solver built yet in the process that plans):
-    loop  a plain loop in this process: `VariantRunner.run` and the same recording (plan file,
-          journal) as the batch, one variant after another; no Ray;
-    1w    `run_batch` on a local Ray runtime with one worker actor;
+The same variants (default: drag_box_light over 8 masses × 3 frictions = 24, the whole task,
+validated in process) are run three ways in each round, each into a fresh output folder and each
+in fresh processes (no solver built yet in the process that plans):
+    loop  a plain loop in a new Python process: `VariantRunner.run` and the same recording (plan
+          file, journal) as the batch, one variant after another; no Ray;
+    1w    `run_batch` on a new local Ray runtime with one worker actor;
     2w    the same with two.
-Ray's start-up (ray.init and the actors' imports) is printed apart and left out of the per-variant
-rates: it is paid once per batch. This process runs with OMP_NUM_THREADS=1, as Ray starts its
-one-CPU workers. `--rounds R` repeats loop and 1w alternately and keeps the fastest of each.
+Fair start: each side's process start and imports are left out of its clock in the same way
+(the loop's child process imports and builds its `VariantRunner` before its clock starts; Ray's
+start-up, `ray.init` and the actors' imports, is printed apart: it is paid once per batch).
+Each process's first variant, which builds the planner's solvers, is inside every clock (the
+loop pays it once, each Ray worker once). The loop's process gets the environment of the Ray
+workers (`dexbot.batch.actor.WORKER_ENV`: one BLAS/OpenMP thread, niceness 0).
 
-Printed: variants/min of each, the speed-up of 2 workers over 1, Ray's overhead per variant,
-(1w − loop) / loop, and the same overhead measured inside the 1w run alone (its time minus the
-variants' time on the worker and the driver's recording, over those two: the part Ray adds,
-robust to a machine whose load drifts between runs), and the warm-state effect: the plan time of
-each worker's first variant against its later ones (what a fresh process per variant would pay
-on every variant). Last lines `batch_speedup_2w=` (goal ≥ 1.7 on 2 cores) and
-`ray_overhead_pct=` (goal ≤ 5; the loop comparison).
+Robust to drift: the order of the three runs rotates from round to round, each round gives its
+own speed-up (1w time / 2w time) and overhead ((1w − loop) / loop), and the medians over the
+rounds are printed last (with each round's figures, so the spread shows).
 
-    .venv/bin/python benchmarks/bench_batch.py [--frames N] [--masses 4] [--frictions 3]
+Printed besides: variants/min of each run; Ray's own part of each Ray run (the time its workers
+stood idle between variants: workers × run time − the variants' time on them, per variant, and
+the driver's recording, which runs while the workers plan); the per-variant breakdown on the
+worker (phases load, plan, output, validate; wall and CPU time of the process; Python's GC),
+medians over every round, for each process's first variant and for its later ones, loop against
+Ray; and each side's process environment (niceness, thread variables, BLAS pools, OS threads).
+Last lines `batch_speedup_2w=` (goal ≥ 1.7 on 2 cores) and `ray_overhead_pct=` (goal ≤ 5).
+
+    .venv/bin/python benchmarks/bench_batch.py [--rounds 3] [--masses 8] [--frictions 3]
+                                               [--frames N]
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import statistics
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "osmesa")
-os.environ.setdefault("OMP_NUM_THREADS", "1")  # as Ray's one-CPU workers (before numpy loads)
 
-from dexbot.batch.bundle import HandBundle
-from dexbot.batch.index import BatchDir
-from dexbot.batch.runner import hand_reference, jobs_for, run_batch
-from dexbot.batch.sweep import sweep_from_dict
-from dexbot.batch.worker import VariantRunner
+PHASES = ("load", "plan", "output", "validate")
 
 
 def make_sweep(masses: int, frictions: int, frames: int | None):
+    from dexbot.batch.sweep import sweep_from_dict
+
     raw = {
         "name": "bench_batch",
         "task": "drag_box_light",
         "parameters": {
-            "object.mass_kg": [round(0.04 + 0.01 * i, 4) for i in range(masses)],
-            "object.friction": [round(0.7 + 0.1 * i, 4) for i in range(frictions)],
+            "object.mass_kg": [round(0.04 + 0.005 * i, 4) for i in range(masses)],
+            "object.friction": [round(0.8 + 0.1 * i, 4) for i in range(frictions)],
         },
         "validation": {"bus": "inprocess"},
     }
@@ -56,77 +65,165 @@ def make_sweep(masses: int, frictions: int, frames: int | None):
     return sweep_from_dict(raw, source="bench_batch")
 
 
-def plain_loop(sweep, out: Path) -> tuple[float, list[dict]]:
-    """Every variant in this process, recorded as the batch records them; (seconds, records)."""
+def plain_loop(sweep, out: Path) -> dict:
+    """Every variant in this process, recorded as the batch records them."""
     import pyarrow
+
+    from dexbot.batch.bundle import HandBundle
+    from dexbot.batch.index import BatchDir
+    from dexbot.batch.runner import hand_reference, jobs_for
+    from dexbot.batch.worker import VariantRunner
 
     name, folder = hand_reference(sweep)
     bundle = HandBundle.pack(folder)
     variants = sweep.variants(bundle.digest)
     jobs = jobs_for(sweep, variants, name, folder)
     runner = VariantRunner()  # imports done before the clock starts, as for the actors
+    record_s, recs = 0.0, []
     t0 = time.perf_counter()
     with BatchDir(out) as d:
-        recs = [d.record(v, runner.run(jobs[v.id], bundle), 1, pyarrow.__version__)
-                for v in variants]
-    return time.perf_counter() - t0, recs
+        for v in variants:
+            outcome = runner.run(jobs[v.id], bundle)
+            t_rec = time.perf_counter()
+            recs.append(d.record(v, outcome, 1, pyarrow.__version__))
+            record_s += time.perf_counter() - t_rec
+    return {"run_s": time.perf_counter() - t0, "record_s": record_s, "rows": recs,
+            "workers": 1}
 
 
-def warm_effect(recs: list[dict]) -> tuple[float, float]:
-    """(mean plan time of each worker's first variant, mean of its later ones) [s]."""
-    first = [r["plan_time_s"] for r in recs if r["worker_variant"] == 1]
-    later = [r["plan_time_s"] for r in recs if r["worker_variant"] > 1]
-    return statistics.mean(first), (statistics.mean(later) if later else float("nan"))
+def loop_in_child(args, out: Path) -> dict:
+    """`plain_loop` in a fresh Python process with the Ray workers' environment."""
+    from dexbot.batch.actor import WORKER_ENV
+
+    env = {**os.environ, **{k: v for k, v in WORKER_ENV.items() if not k.startswith("RAY_")}}
+    result = out.with_suffix(".json")
+    cmd = [sys.executable, __file__, "--loop-child", str(out), "--masses", str(args.masses),
+           "--frictions", str(args.frictions)]
+    if args.frames is not None:
+        cmd += ["--frames", str(args.frames)]
+    subprocess.run(cmd, env=env, check=True)
+    return json.loads(result.read_text())
+
+
+def ray_run(sweep, out: Path, workers: int) -> dict:
+    from dexbot.batch.runner import run_batch
+
+    rep = run_batch(sweep, out, workers=workers, progress=False)
+    n = len(rep.variants)
+    assert rep.done_now == n and not rep.interrupted, rep
+    return {"run_s": rep.run_s, "record_s": rep.record_s, "worker_s": rep.worker_s,
+            "startup_s": rep.startup_s, "rows": rep.rows, "workers": rep.workers}
+
+
+def median(xs: list[float]) -> float:
+    xs = [x for x in xs if x is not None]
+    return statistics.median(xs) if xs else float("nan")
+
+
+def breakdown(runs: list[dict], first: bool) -> dict[str, float]:
+    """Median per variant of each timing figure over `runs`: each process's first variant
+    (`first`) or its later ones."""
+    rows = [r for run in runs for r in run["rows"] if (r["worker_variant"] == 1) == first]
+    keys = [f"{p}{s}" for p in PHASES for s in ("_s", "_cpu_s")]
+    keys += ["total_s", "total_cpu_s", "gc_s"]
+    out = {k: median([r["timing"].get(k) for r in rows]) for k in keys}
+    out["other_s"] = median([r["timing"]["total_s"] - sum(r["timing"].get(f"{p}_s") or 0.0
+                                                          for p in PHASES) for r in rows])
+    out["n"] = len(rows)
+    return out
+
+
+def print_breakdown(by_mode: dict[str, list[dict]]) -> None:
+    modes = list(by_mode)
+    for first in (False, True):
+        tables = {m: breakdown(by_mode[m], first) for m in modes}
+        what = "each process's first variant" if first else "later variants"
+        print(f"  per variant on the worker, {what} (median, s; wall / CPU of the process):")
+        print("    " + f"{'':10s}" + "".join(f"{m + ' (n=' + str(tables[m]['n']) + ')':>22s}"
+                                              for m in modes))
+        for p in (*PHASES, "total"):
+            print("    " + f"{p:10s}" + "".join(
+                f"{tables[m][p + '_s']:>13.3f} / {tables[m][p + '_cpu_s']:<6.3f}" for m in modes))
+        print("    " + f"{'other':10s}" + "".join(f"{tables[m]['other_s']:>13.3f}         "
+                                                   for m in modes))
+        print("    " + f"{'gc':10s}" + "".join(f"{tables[m]['gc_s']:>13.3f}         "
+                                                for m in modes))
+
+
+def print_environments(by_mode: dict[str, list[dict]]) -> None:
+    for mode, runs in by_mode.items():
+        envs = [r["environment"] for r in runs[0]["rows"] if r.get("environment")]
+        for e in envs[:1]:
+            print(f"  {mode} process: nice {e.get('nice')}, OMP_NUM_THREADS="
+                  f"{e.get('OMP_NUM_THREADS')}, OPENBLAS_NUM_THREADS="
+                  f"{e.get('OPENBLAS_NUM_THREADS')}, BLAS pools {e.get('threadpools')}, "
+                  f"{e.get('os_threads')} OS threads, cores {e.get('cpus')}, "
+                  f"{e.get('gc_tracked_objects')} GC-tracked objects")
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=None, help="plan only the first N frames")
-    ap.add_argument("--masses", type=int, default=4)
+    ap.add_argument("--masses", type=int, default=8)
     ap.add_argument("--frictions", type=int, default=3)
-    ap.add_argument("--rounds", type=int, default=1, help="alternate loop and 1w this often")
+    ap.add_argument("--rounds", type=int, default=3, help="rounds of loop, 1w and 2w")
+    ap.add_argument("--loop-child", type=Path, default=None, help=argparse.SUPPRESS)
     args = ap.parse_args()
     sweep = make_sweep(args.masses, args.frictions, args.frames)
+    if args.loop_child is not None:
+        res = plain_loop(sweep, args.loop_child)
+        args.loop_child.with_suffix(".json").write_text(json.dumps(res, default=str))
+        return 0
     n = len(sweep.variants())
     print(f"{n} variants of drag_box_light ({args.masses} masses × {args.frictions} frictions, "
-          f"{'all' if args.frames is None else args.frames} frames, in-process validation); "
-          f"load average {os.getloadavg()[0]:.2f} at the start")
+          f"{'all' if args.frames is None else args.frames} frames, in-process validation), "
+          f"{args.rounds} round(s); load average {os.getloadavg()[0]:.2f} at the start")
+    by_mode: dict[str, list[dict]] = {"loop": [], "1w": [], "2w": []}
+    speedups, overheads = [], []
     with tempfile.TemporaryDirectory(prefix="bench-batch-") as tmp:
         root = Path(tmp)
-        loops, ones = [], []
         for r in range(args.rounds):
-            loop_s, loop_recs = plain_loop(sweep, root / f"loop{r}")
-            loops.append((loop_s, loop_recs))
-            print(f"  loop: {n} variants in {loop_s:.1f} s = {60 * n / loop_s:.1f} variants/min "
-                  f"(statuses {sorted({x['status'] for x in loop_recs})})")
-            ones.append(ray_run(sweep, root / f"ray1-{r}", 1, n))
-        two = ray_run(sweep, root / "ray2", 2, n)
-    loop_s, loop_recs = min(loops, key=lambda x: x[0])
-    one = min(ones, key=lambda rep: rep.run_s)
-    first, later = warm_effect(two.rows)
-    print(f"  warm state (2 workers): plan time of a worker's first variant {first:.2f} s, of "
-          f"its later ones {later:.2f} s (a fresh process per variant would pay "
-          f"{first - later:+.2f} s of planning on each, plus its imports)")
-    lfirst, llater = warm_effect(loop_recs)
-    print(f"  warm state (loop): first {lfirst:.2f} s, later {llater:.2f} s")
-    inner = 100.0 * (one.run_s - one.worker_s - one.record_s) / (one.worker_s + one.record_s)
-    print(f"  Ray's part of the 1w run: {(one.run_s - one.worker_s - one.record_s) / n * 1e3:.0f}"
-          f" ms per variant ({inner:.1f} % of the variants' own time: worker "
-          f"{one.worker_s / n:.2f} s, driver's recording {one.record_s / n * 1e3:.0f} ms)")
-    overhead = 100.0 * (one.run_s - loop_s) / loop_s
-    print(f"  Ray's overhead against the loop: {(one.run_s - loop_s) / n * 1e3:+.0f} ms per "
-          f"variant ({overhead:+.1f} %); load average {os.getloadavg()[0]:.2f} at the end")
-    print(f"batch_speedup_2w={(60 * n / two.run_s) / (60 * n / one.run_s):.2f}")
-    print(f"ray_overhead_pct={overhead:.1f}")
+            order = ["loop", "1w", "2w"]
+            order = order[r % 3:] + order[:r % 3]
+            res = {}
+            for mode in order:
+                out = root / f"{mode}-{r}"
+                res[mode] = (loop_in_child(args, out) if mode == "loop"
+                             else ray_run(sweep, out, int(mode[0])))
+                by_mode[mode].append(res[mode])
+            parts = []
+            for mode in ("loop", "1w", "2w"):
+                x = res[mode]
+                extra = f" (+{x['startup_s']:.1f} s start-up)" if "startup_s" in x else ""
+                parts.append(f"{mode} {x['run_s']:.1f} s = {60 * n / x['run_s']:.1f}/min{extra}")
+            speedups.append(res["1w"]["run_s"] / res["2w"]["run_s"])
+            overheads.append(100.0 * (res["1w"]["run_s"] - res["loop"]["run_s"])
+                             / res["loop"]["run_s"])
+            print(f"  round {r + 1} ({' → '.join(order)}): {'; '.join(parts)}; speed-up "
+                  f"{speedups[-1]:.2f}, overhead {overheads[-1]:+.1f} %; load average "
+                  f"{os.getloadavg()[0]:.2f}")
+    statuses = sorted({row["status"] for run in by_mode["loop"] for row in run["rows"]})
+    print(f"  statuses: {statuses}")
+    for mode in ("1w", "2w"):
+        runs = by_mode[mode]
+        idle = [(run["workers"] * run["run_s"] - run["worker_s"]) / n * 1e3 for run in runs]
+        rec = [run["record_s"] / n * 1e3 for run in runs]
+        busy = [run["worker_s"] / n for run in runs]
+        print(f"  Ray {mode}: workers idle between variants {median(idle):.0f} ms per variant "
+              f"(dispatch, transfer, the last variants' tail), the driver's recording "
+              f"{median(rec):.0f} ms (while the workers plan), the variant on its worker "
+              f"{median(busy):.3f} s (mean of a run, median of the runs)")
+    loop_rec = [run["record_s"] / n * 1e3 for run in by_mode["loop"]]
+    print(f"  loop: recording {median(loop_rec):.0f} ms per variant (in line), the variant "
+          f"{median([(run['run_s'] - run['record_s']) / n for run in by_mode['loop']]):.3f} s")
+    print_breakdown(by_mode)
+    print_environments(by_mode)
+    print(f"  rounds: speed-up {', '.join(f'{x:.2f}' for x in speedups)}; overhead "
+          f"{', '.join(f'{x:+.1f}' for x in overheads)} %; load average "
+          f"{os.getloadavg()[0]:.2f} at the end (medians below)")
+    print(f"batch_speedup_2w={median(speedups):.2f}")
+    print(f"ray_overhead_pct={median(overheads):.1f}")
     return 0
-
-
-def ray_run(sweep, out: Path, workers: int, n: int):
-    rep = run_batch(sweep, out, workers=workers, progress=False)
-    assert rep.done_now == n and not rep.interrupted, rep
-    print(f"  Ray {workers} worker(s): {n} variants in {rep.run_s:.1f} s = "
-          f"{60 * n / rep.run_s:.1f} variants/min (start-up {rep.startup_s:.1f} s, not counted)")
-    return rep
 
 
 if __name__ == "__main__":

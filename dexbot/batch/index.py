@@ -105,6 +105,10 @@ class BatchDir:
         self._lock_fh: Any = None
         self._journal: Any = None
         self._last_tables = 0.0
+        # plan files whose SHA-256 matched their record: (digest, size, mtime) then. The index
+        # is rewritten every few seconds; without this each rewrite would read and hash every
+        # plan file of the batch again (thousands of variants: the driver's CPU, the disk)
+        self._verified: dict[Path, tuple[Any, int, int]] = {}
         self.torn_lines = 0
 
     # -- opening ----------------------------------------------------------------------------
@@ -172,7 +176,17 @@ class BatchDir:
         if not rec.get("plan_file"):
             return True
         path = self.root / rec["plan_file"]
-        return path.is_file() and sha256_file(path) == rec.get("plan_sha256")
+        try:
+            st = path.stat()
+        except OSError:
+            return False
+        seen = (rec.get("plan_sha256"), st.st_size, st.st_mtime_ns)
+        if self._verified.get(path) == seen:  # hashed already, and not touched since
+            return True
+        if not path.is_file() or sha256_file(path) != rec.get("plan_sha256"):
+            return False
+        self._verified[path] = seen
+        return True
 
     # -- recording --------------------------------------------------------------------------
     def record(self, variant: Variant, outcome: VariantOutcome, attempts: int,
@@ -183,6 +197,8 @@ class BatchDir:
         if outcome.trajectory is not None:
             outcome.trajectory.save(path)
             plan_file, digest = f"{PLANS}/{path.name}", sha256_file(path)
+            st = path.stat()
+            self._verified[path] = (digest, st.st_size, st.st_mtime_ns)
         rec: dict[str, Any] = {
             "variant": variant.id,
             "index": variant.index,
@@ -206,7 +222,10 @@ class BatchDir:
             "attempts": attempts,
             "finished_utc": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"),
             **{f"{k}_version": outcome.versions.get(k) for k in VERSION_KEYS},
+            "timing": {k: _clean(v) for k, v in outcome.timing.items()},
         }
+        if outcome.environment:
+            rec["environment"] = outcome.environment
         rec["pyarrow_version"] = pyarrow_version
         assert self._journal is not None, "record() on a closed BatchDir"
         self._journal.write(json.dumps(rec, default=str) + "\n")

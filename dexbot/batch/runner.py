@@ -264,7 +264,7 @@ def _run_on_ray(report: BatchReport, bdir: BatchDir, todo: list[Variant],
         ray = rt["ray"]
         from ray.exceptions import RayActorError
 
-        from dexbot.batch.actor import VariantActor
+        from dexbot.batch.actor import start_actor
 
         if address:  # one actor per CPU of the cluster, unless told how many
             n_actors = workers if workers is not None else max(1, rt["cpus"])
@@ -273,7 +273,7 @@ def _run_on_ray(report: BatchReport, bdir: BatchDir, todo: list[Variant],
         n_actors = max(1, min(n_actors, len(todo)))
         report.workers = n_actors
         bundle_ref = ray.put(bundle)
-        actors = [VariantActor.remote() for _ in range(n_actors)]  # type: ignore[attr-defined]
+        actors = [start_actor() for _ in range(n_actors)]
         # their imports done before the clock of the variants starts (bounded: on a cluster
         # short of CPUs some may wait for a place; they join when they get one)
         ray.wait([a.ready.remote() for a in actors], num_returns=n_actors,
@@ -298,12 +298,15 @@ def _run_on_ray(report: BatchReport, bdir: BatchDir, todo: list[Variant],
             if on_record is not None:
                 on_record(rec)
 
+        def dispatch() -> None:
+            while idle and pending:
+                actor, vid = idle.pop(), pending.popleft()
+                attempts[vid] += 1
+                inflight[actor.run.remote(jobs[vid], bundle_ref)] = (actor, vid)
+
         try:
             while pending or inflight:
-                while idle and pending:
-                    actor, vid = idle.pop(), pending.popleft()
-                    attempts[vid] += 1
-                    inflight[actor.run.remote(jobs[vid], bundle_ref)] = (actor, vid)
+                dispatch()
                 ready, _ = ray.wait(list(inflight), num_returns=1, timeout=WAIT_S)
                 for ref in ready:
                     actor, vid = inflight.pop(ref)
@@ -314,7 +317,7 @@ def _run_on_ray(report: BatchReport, bdir: BatchDir, todo: list[Variant],
                         if respawns > 4 * n_actors + len(todo):
                             raise BatchError(f"workers keep dying ({respawns} lost); last: "
                                              f"{' '.join(str(exc).split())[:300]}") from None
-                        idle.append(VariantActor.remote())  # type: ignore[attr-defined]
+                        idle.append(start_actor())
                         if attempts[vid] >= MAX_ATTEMPTS:
                             finish(vid, VariantOutcome(
                                 vid, ERROR, f"the worker process running it died "
@@ -327,6 +330,7 @@ def _run_on_ray(report: BatchReport, bdir: BatchDir, todo: list[Variant],
                         outcome = VariantOutcome(vid, ERROR, f"{type(exc).__name__}: "
                                                  f"{' '.join(str(exc).split())[:500]}")
                     idle.append(actor)
+                    dispatch()  # the worker's next variant first: it plans while we record
                     finish(vid, outcome)
             report.run_s = time.perf_counter() - t_run
         except KeyboardInterrupt:

@@ -20,6 +20,7 @@ only a worker's first variant pays for them. It never raises for a variant: ever
 from __future__ import annotations
 
 import copy
+import gc
 import math
 import os
 import socket
@@ -33,6 +34,9 @@ from dexbot.batch.bundle import BundleCache, HandBundle
 from dexbot.batch.regrasp import regrasp_step
 from dexbot.batch.sweep import PlanSettings, ValidationSettings
 from dexbot.errors import PlanningError
+
+_YAML_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+"""libyaml's safe loader where PyYAML has it: the same documents, 7× faster (3.5 ms a task)."""
 
 OK, INFEASIBLE, INVALID, ERROR = "ok", "infeasible", "invalid", "error"
 STATUSES = (OK, INFEASIBLE, INVALID, ERROR)
@@ -82,6 +86,114 @@ class VariantOutcome:
     worker_variant: int = 0  # 1 for the first variant this worker process ran
     wall_s: float = 0.0  # the whole variant on the worker: regrasp, plan, validate [s]
     versions: dict[str, str] = field(default_factory=dict)
+    timing: dict[str, float] = field(default_factory=dict)  # `PhaseClock.summary()` [s]
+    environment: dict[str, Any] = field(default_factory=dict)  # first variant of a process
+
+
+PHASES = ("load", "plan", "output", "validate")
+"""The phases of a variant on its worker, timed apart: `load` the hand (the first variant of a
+process: written from its bundle and parsed), the task YAML parsed, regrasped, checked; `plan`
+`plan_task`; `output` the plan made into a trajectory with its header; `validate` the playback
+in physics (its MuJoCo model compiled, the servo model, the metrics)."""
+
+
+class PhaseClock:
+    """Wall and CPU time of each phase of one variant, and the time Python's GC took in it.
+
+    CPU time is this process's (`time.process_time`, every thread): CPU time well below the
+    wall time means the process waited (for a core, for I/O, for a lock); CPU time above it,
+    that other threads worked too (BLAS, OpenMP)."""
+
+    def __init__(self) -> None:
+        self.wall: dict[str, float] = {}
+        self.cpu: dict[str, float] = {}
+        self.gc_s = 0.0
+        self.gc_runs = 0
+        self.extra: dict[str, float] = {}
+        self._gc_t0 = 0.0
+        self._t0 = time.perf_counter()
+        self._c0 = time.process_time()
+
+    def _on_gc(self, phase: str, info: dict[str, Any]) -> None:
+        if phase == "start":
+            self._gc_t0 = time.perf_counter()
+        else:
+            self.gc_s += time.perf_counter() - self._gc_t0
+            self.gc_runs += 1
+
+    def __enter__(self) -> PhaseClock:
+        gc.callbacks.append(self._on_gc)
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        if self._on_gc in gc.callbacks:
+            gc.callbacks.remove(self._on_gc)
+        self.total_wall = time.perf_counter() - self._t0
+        self.total_cpu = time.process_time() - self._c0
+
+    def phase(self, name: str) -> _Phase:
+        return _Phase(self, name)
+
+    def summary(self) -> dict[str, float]:
+        """`<phase>_s` and `<phase>_cpu_s` per phase run, `total_s`, `total_cpu_s`, `gc_s`,
+        `gc_runs` (wall and CPU seconds), and the planner's solver counts (`extra`)."""
+        out: dict[str, float] = {}
+        for name in self.wall:
+            out[f"{name}_s"] = self.wall[name]
+            out[f"{name}_cpu_s"] = self.cpu[name]
+        out.update(total_s=getattr(self, "total_wall", math.nan),
+                   total_cpu_s=getattr(self, "total_cpu", math.nan), gc_s=self.gc_s,
+                   gc_runs=float(self.gc_runs), **self.extra)
+        return out
+
+
+class _Phase:
+    def __init__(self, clock: PhaseClock, name: str) -> None:
+        self.clock, self.name = clock, name
+
+    def __enter__(self) -> None:
+        self._t0, self._c0 = time.perf_counter(), time.process_time()
+
+    def __exit__(self, *exc: Any) -> None:
+        c = self.clock
+        c.wall[self.name] = c.wall.get(self.name, 0.0) + time.perf_counter() - self._t0
+        c.cpu[self.name] = c.cpu.get(self.name, 0.0) + time.process_time() - self._c0
+
+
+THREAD_ENV = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS",
+              "VECLIB_MAXIMUM_THREADS", "NUMEXPR_NUM_THREADS")
+"""The environment variables that set how many threads BLAS and OpenMP start."""
+
+
+def process_environment() -> dict[str, Any]:
+    """What decides this process's speed besides the code: the thread environment, the BLAS
+    and OpenMP pools loaded (threadpoolctl), OS threads, niceness, the cores it may run on,
+    the compiled-solver cache, whether generated C is on, and the GC's thresholds."""
+    from dexbot.planner.synthesis.compiled import cache_dir
+
+    out: dict[str, Any] = {k: os.environ.get(k) for k in THREAD_ENV}
+    try:
+        from threadpoolctl import threadpool_info
+
+        out["threadpools"] = [f"{p.get('internal_api')}:{p.get('num_threads')}"
+                              for p in threadpool_info()]
+    except Exception as exc:  # pragma: no cover - threadpoolctl is a dependency of scipy's
+        out["threadpools"] = f"unknown ({type(exc).__name__})"
+    try:
+        with open("/proc/self/status", encoding="ascii") as f:
+            out["os_threads"] = next((int(line.split()[1]) for line in f
+                                      if line.startswith("Threads:")), None)
+    except OSError:
+        out["os_threads"] = None
+    out["nice"] = os.nice(0) if hasattr(os, "nice") else None
+    out["cpus"] = (sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity")
+                   else None)
+    out["synthesis_cache"] = str(cache_dir())
+    out["jit"] = os.environ.get("DEXBOT_JIT", "1")
+    out["gc_threshold"] = list(gc.get_threshold())
+    out["gc_tracked_objects"] = len(gc.get_objects())
+    out["gc_frozen_objects"] = gc.get_freeze_count()
+    return out
 
 
 def software_versions() -> dict[str, str]:
@@ -124,7 +236,8 @@ class VariantRunner:
     """Runs variants in this process, keeping the warm state between them."""
 
     def __init__(self) -> None:
-        from dexbot.planner.synthesis import SynthesizerCache
+        import dexbot.validation.validate  # noqa: F401  (imported with the worker, not in its
+        from dexbot.planner.synthesis import SynthesizerCache  # first variant)
 
         self._bundles = BundleCache()
         self._hands: dict[str, Any] = {}
@@ -145,20 +258,24 @@ class VariantRunner:
 
     def run(self, job: VariantJob, bundle: HandBundle) -> VariantOutcome:
         """Plan and validate one variant; never raises for the variant's own failures."""
-        t0 = time.perf_counter()
         self._count += 1
         out = VariantOutcome(job.variant_id, ERROR, worker=self.worker,
                              worker_variant=self._count, versions=dict(self._versions))
-        try:
-            self._run(job, bundle, out)
-        except Exception as exc:  # the batch goes on: the variant records what happened
-            out.status = ERROR
-            out.message = f"{type(exc).__name__}: {_one_line(exc)}"
-            out.trajectory = None
-        out.wall_s = time.perf_counter() - t0
+        if self._count == 1:
+            out.environment = process_environment()
+        with PhaseClock() as clock:
+            try:
+                self._run(job, bundle, out, clock)
+            except Exception as exc:  # the batch goes on: the variant records what happened
+                out.status = ERROR
+                out.message = f"{type(exc).__name__}: {_one_line(exc)}"
+                out.trajectory = None
+        out.timing = clock.summary()
+        out.wall_s = out.timing["total_s"]
         return out
 
-    def _run(self, job: VariantJob, bundle: HandBundle, out: VariantOutcome) -> None:
+    def _run(self, job: VariantJob, bundle: HandBundle, out: VariantOutcome,
+             clock: PhaseClock) -> None:
         from dexbot.driver.safety import TrajectoryRefusedError
         from dexbot.planner.loop import PlanOptions, plan_task
         from dexbot.planner.output import to_trajectory
@@ -166,52 +283,61 @@ class VariantRunner:
         from dexbot.task import task_from_dict
         from dexbot.validation.validate import ValidationOptions, validate
 
-        hand = self.hand(bundle)
-        folder = self._bundles.folder(bundle)
-        raw = yaml.safe_load(job.task_yaml)
-        raw["hand"]["name"] = str(folder)
-        source = f"variant {job.variant_id}"
-        try:
-            raw = regrasp_step(raw, job.params, hand, job.grasp_spec_text)
-        except PlanningError as exc:  # the grasp tool's GraspError: the contacts can't be made
-            out.status, out.message = INFEASIBLE, "grasp: " + _one_line(exc)
-            return
-        task = task_from_dict(copy.deepcopy(raw), source)
+        with clock.phase("load"):
+            hand = self.hand(bundle)
+            folder = self._bundles.folder(bundle)
+            raw = yaml.load(job.task_yaml, Loader=_YAML_LOADER)
+            hand_name = raw["hand"]["name"]  # as the driver named it, for the plan header
+            raw["hand"]["name"] = str(folder)
+            source = f"variant {job.variant_id}"
+            try:
+                raw = regrasp_step(raw, job.params, hand, job.grasp_spec_text)
+            except PlanningError as exc:  # the grasp tool's GraspError: no contacts made
+                out.status, out.message = INFEASIBLE, "grasp: " + _one_line(exc)
+                return
+            task = task_from_dict(copy.deepcopy(raw), source)
         options = PlanOptions(max_frames=job.plan.frames,
                               synthesis=SynthesisOptions(solver=job.plan.solver))
         cache = self._caches[bundle.digest]
         fresh_warm_starts(cache)
-        t0 = time.perf_counter()
-        try:
-            result = plan_task(task, hand, options, cache=cache)
-        except PlanningError as exc:
+        with clock.phase("plan"):
+            t0 = time.perf_counter()
+            try:
+                result = plan_task(task, hand, options, cache=cache)
+            except PlanningError as exc:
+                out.plan_time_s = time.perf_counter() - t0
+                out.status, out.message = INFEASIBLE, _one_line(exc)
+                return
             out.plan_time_s = time.perf_counter() - t0
-            out.status, out.message = INFEASIBLE, _one_line(exc)
-            return
-        out.plan_time_s = time.perf_counter() - t0
         out.plan_stats = {k: result.stats.get(k) for k in (
             "frames", "contacts_initial", "contacts_added", "max_residual", "ipopt_fallbacks")}
-        traj = to_trajectory(hand, task, result, options)
-        stored = copy.deepcopy(raw)
-        stored["hand"]["name"] = yaml.safe_load(job.task_yaml)["hand"]["name"]
-        traj.header["hand_folder"] = job.hand_folder
-        traj.header["task"]["path"] = None
-        traj.header["task"]["yaml"] = yaml.safe_dump(stored, sort_keys=False)
-        traj.header["batch"] = {**job.batch, "variant": job.variant_id, "params": job.params}
+        for k in ("build_time_s", "synthesis_generated_c", "synthesis_compiling",
+                  "solvers_compiled"):  # the solvers this process had: C, building, SX
+            clock.extra[k] = float(result.stats.get(k) or 0.0)
+        with clock.phase("output"):
+            traj = to_trajectory(hand, task, result, options)
+            stored = copy.deepcopy(raw)
+            stored["hand"]["name"] = hand_name
+            traj.header["hand_folder"] = job.hand_folder
+            traj.header["task"]["path"] = None
+            traj.header["task"]["yaml"] = yaml.safe_dump(stored, sort_keys=False)
+            traj.header["batch"] = {**job.batch, "variant": job.variant_id,
+                                    "params": job.params}
         out.trajectory = traj
         v = job.validation
         vopt = ValidationOptions(bus=v.bus, rate_hz=v.rate_hz, hold_s=v.hold_s,
                                  max_pos_err_m=v.max_pos_err_mm * 1e-3,
                                  max_rot_err_rad=math.radians(v.max_rot_err_deg))
-        t0 = time.perf_counter()
-        try:
-            res = validate(traj, hand, task, vopt, source)
-        except TrajectoryRefusedError as exc:
+        with clock.phase("validate"):
+            t0 = time.perf_counter()
+            try:
+                res = validate(traj, hand, task, vopt, source)
+            except TrajectoryRefusedError as exc:
+                out.validate_time_s = time.perf_counter() - t0
+                out.status = INVALID
+                out.message = f"the driver's safety check refused the plan: {_one_line(exc)}"
+                return
             out.validate_time_s = time.perf_counter() - t0
-            out.status = INVALID
-            out.message = f"the driver's safety check refused the plan: {_one_line(exc)}"
-            return
-        out.validate_time_s = time.perf_counter() - t0
         m = res.metrics()
         out.metrics = {k: m.get(k) for k in (
             "max_pos_err_mm", "max_rot_err_deg", "final_pos_err_mm", "dropped", "slipped",
