@@ -15,6 +15,11 @@ Each process's first variant, which builds the planner's solvers, is inside ever
 loop pays it once, each Ray worker once). The loop's process gets the environment of the Ray
 workers (`dexbot.batch.actor.WORKER_ENV`: one BLAS/OpenMP thread, niceness 0).
 
+Before the rounds, one untimed pass of the loop fills the on-disk cache of compiled synthesis
+solvers (`dexbot.planner.synthesis.compiled`), so no background compile (a C compiler running
+beside the planner for a new contact structure) lands in a timed round; each timed run says how
+many of its variants planned while one ran (`--no-warm-cache` skips the pass).
+
 Robust to drift: the order of the three runs rotates from round to round, each round gives its
 own speed-up (1w time / 2w time) and overhead ((1w − loop) / loop), and the medians over the
 rounds are printed last (with each round's figures, so the spread shows).
@@ -34,6 +39,7 @@ Last lines `batch_speedup_2w=` (goal ≥ 1.7 on 2 cores) and `ray_overhead_pct=`
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import os
 import statistics
@@ -80,6 +86,7 @@ def plain_loop(sweep, out: Path) -> dict:
     jobs = jobs_for(sweep, variants, name, folder)
     runner = VariantRunner()  # imports done before the clock starts, as for the actors
     record_s, recs = 0.0, []
+    started_at = time.time()
     t0 = time.perf_counter()
     with BatchDir(out) as d:
         for v in variants:
@@ -88,7 +95,7 @@ def plain_loop(sweep, out: Path) -> dict:
             recs.append(d.record(v, outcome, 1, pyarrow.__version__))
             record_s += time.perf_counter() - t_rec
     return {"run_s": time.perf_counter() - t0, "record_s": record_s, "rows": recs,
-            "workers": 1}
+            "workers": 1, "run_started_at": started_at}
 
 
 def loop_in_child(args, out: Path) -> dict:
@@ -112,7 +119,43 @@ def ray_run(sweep, out: Path, workers: int) -> dict:
     n = len(rep.variants)
     assert rep.done_now == n and not rep.interrupted, rep
     return {"run_s": rep.run_s, "record_s": rep.record_s, "worker_s": rep.worker_s,
-            "startup_s": rep.startup_s, "rows": rep.rows, "workers": rep.workers}
+            "startup_s": rep.startup_s, "rows": rep.rows, "workers": rep.workers,
+            "run_started_at": rep.run_started_at}
+
+
+def idle_parts(run: dict) -> dict[str, float]:
+    """Where the workers of a run stood idle, summed over the workers, per variant [s]: before
+    their first variant (`head`), between two variants (`gaps`: the result sent back and the
+    next variant handed out; the loop's recording), after their last (`tail`: waiting for the
+    other workers' last variants)."""
+    n = len(run["rows"])
+    start, end = run["run_started_at"], run["run_started_at"] + run["run_s"]
+    head = gaps = tail = 0.0
+    by_worker: dict[str, list[dict]] = {}
+    for r in run["rows"]:
+        by_worker.setdefault(r["worker"], []).append(r["timing"])
+    for spans in by_worker.values():
+        spans.sort(key=lambda t: t["started_at"])
+        head += spans[0]["started_at"] - start
+        gaps += sum(b["started_at"] - a["ended_at"] for a, b in itertools.pairwise(spans))
+        tail += end - spans[-1]["ended_at"]
+    return {"head": head / n, "gaps": gaps / n, "tail": tail / n}
+
+
+def compile_state(run: dict) -> str:
+    """What the planner's synthesis solvers ran as: generated C from the on-disk cache, or the
+    SX machine while a background compile (a C compiler beside the planner) was running."""
+    rows = [r["timing"] for r in run["rows"] if "solvers_compiled" in r["timing"]]
+    compiling = sum(1 for t in rows if t.get("synthesis_compiling", 0) > 0)
+    sx = sum(1 for t in rows if t["synthesis_generated_c"] < t["solvers_compiled"])
+    return (f"{len(rows)} planned variants, {sx} with a solver not yet in generated C, "
+            f"{compiling} while a background compile ran"
+            + (" (cold cache: those figures include the compiler's CPU)" if compiling else ""))
+
+
+def cpu_per_variant(run: dict) -> float:
+    """The CPU time of the worker processes per variant (mean of the run) [s]."""
+    return statistics.mean(r["timing"]["total_cpu_s"] for r in run["rows"])
 
 
 def median(xs: list[float]) -> float:
@@ -167,6 +210,8 @@ def main() -> int:
     ap.add_argument("--masses", type=int, default=8)
     ap.add_argument("--frictions", type=int, default=3)
     ap.add_argument("--rounds", type=int, default=3, help="rounds of loop, 1w and 2w")
+    ap.add_argument("--no-warm-cache", action="store_true",
+                    help="skip the untimed pass that fills the compiled-solver cache")
     ap.add_argument("--loop-child", type=Path, default=None, help=argparse.SUPPRESS)
     args = ap.parse_args()
     sweep = make_sweep(args.masses, args.frictions, args.frames)
@@ -182,6 +227,11 @@ def main() -> int:
     speedups, overheads = [], []
     with tempfile.TemporaryDirectory(prefix="bench-batch-") as tmp:
         root = Path(tmp)
+        if not args.no_warm_cache:
+            t0 = time.perf_counter()
+            warm = loop_in_child(args, root / "warm")
+            print(f"  warm-up (untimed, the loop once): {time.perf_counter() - t0:.1f} s; "
+                  f"{compile_state(warm)}")
         for r in range(args.rounds):
             order = ["loop", "1w", "2w"]
             order = order[r % 3:] + order[:r % 3]
@@ -203,19 +253,26 @@ def main() -> int:
                   f"{speedups[-1]:.2f}, overhead {overheads[-1]:+.1f} %; load average "
                   f"{os.getloadavg()[0]:.2f}")
     statuses = sorted({row["status"] for run in by_mode["loop"] for row in run["rows"]})
-    print(f"  statuses: {statuses}")
-    for mode in ("1w", "2w"):
-        runs = by_mode[mode]
-        idle = [(run["workers"] * run["run_s"] - run["worker_s"]) / n * 1e3 for run in runs]
-        rec = [run["record_s"] / n * 1e3 for run in runs]
-        busy = [run["worker_s"] / n for run in runs]
-        print(f"  Ray {mode}: workers idle between variants {median(idle):.0f} ms per variant "
-              f"(dispatch, transfer, the last variants' tail), the driver's recording "
-              f"{median(rec):.0f} ms (while the workers plan), the variant on its worker "
-              f"{median(busy):.3f} s (mean of a run, median of the runs)")
-    loop_rec = [run["record_s"] / n * 1e3 for run in by_mode["loop"]]
-    print(f"  loop: recording {median(loop_rec):.0f} ms per variant (in line), the variant "
-          f"{median([(run['run_s'] - run['record_s']) / n for run in by_mode['loop']]):.3f} s")
+    print(f"  statuses: {statuses}; timed runs: "
+          f"{compile_state({'rows': [r for m in by_mode.values() for x in m for r in x['rows']]})}")
+    print("  where the run time goes, per variant (medians of the rounds; idle summed over the "
+          "workers):")
+    for mode, runs in by_mode.items():
+        parts = [idle_parts(run) for run in runs]
+        busy = median([statistics.mean(r["timing"]["total_s"] for r in run["rows"])
+                       for run in runs])
+        rec = median([run["record_s"] / n * 1e3 for run in runs])
+        where = "in line, between variants" if mode == "loop" else "on the driver, meanwhile"
+        cpu = median([cpu_per_variant(x) for x in runs])
+        print(f"    {mode:4s}: on the worker {busy:.3f} s (CPU {cpu:.3f} s); idle: "
+              f"head {median([x['head'] for x in parts]) * 1e3:.0f} ms, between variants "
+              f"{median([x['gaps'] for x in parts]) * 1e3:.0f} ms, tail "
+              f"{median([x['tail'] for x in parts]) * 1e3:.0f} ms; recording {rec:.0f} ms "
+              f"({where})")
+    cpu_over = [100.0 * (cpu_per_variant(a) - cpu_per_variant(b)) / cpu_per_variant(b)
+                for a, b in zip(by_mode["1w"], by_mode["loop"], strict=True)]
+    print(f"  CPU time per variant, 1 Ray worker against the loop: {median(cpu_over):+.1f} % "
+          f"(median of the rounds; what the worker does, whatever the machine's load)")
     print_breakdown(by_mode)
     print_environments(by_mode)
     print(f"  rounds: speed-up {', '.join(f'{x:.2f}' for x in speedups)}; overhead "

@@ -170,6 +170,33 @@ def test_a_sweep_runs_on_ray_with_each_status(status_batch):
     assert "Traceback" not in result.stderr
 
 
+def test_the_workers_run_as_the_driver_does_and_time_each_phase(status_batch):
+    """Ray starts its workers at niceness 15 and sets no BLAS thread variable: the actors'
+    runtime environment makes them run at the niceness of the batch (this test's) with one
+    BLAS/OpenMP thread, as their first variant's record shows; each record carries the
+    variant's phase timings (wall and CPU) from its worker."""
+    _, out, result = status_batch
+    assert result.returncode == 0, result.stderr[-2000:]
+    recs = records(out)
+    firsts = [r for r in recs.values() if r["worker_variant"] == 1]
+    assert firsts and all("environment" in r for r in firsts)
+    assert all("environment" not in r for r in recs.values() if r["worker_variant"] > 1)
+    for r in firsts:
+        env = r["environment"]
+        assert env["nice"] == os.nice(0), env
+        assert env["OMP_NUM_THREADS"] == env["OPENBLAS_NUM_THREADS"] == "1", env
+        assert all(pool.endswith(":1") for pool in env["threadpools"]), env
+    for r in recs.values():
+        t = r["timing"]
+        phases = {"load", "plan"} | ({"output", "validate"} if r["plan_file"] else set())
+        assert {k[:-2] for k in t if k.endswith("_s") and not k.endswith("_cpu_s")} >= {
+            *phases, "total", "gc"}, t
+        assert sum(t[f"{p}_s"] for p in phases) <= t["total_s"]
+        assert t["started_at"] <= t["ended_at"] and t["total_cpu_s"] > 0
+    ok = next(r for r in recs.values() if r["status"] == "ok")
+    assert ok["timing"]["plan_s"] >= ok["plan_time_s"] > 0  # the phase holds the plan
+
+
 def test_a_rerun_skips_every_variant_done(status_batch, ray_tmp):
     sweep, out, first = status_batch
     assert first.returncode == 0

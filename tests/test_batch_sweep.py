@@ -4,6 +4,7 @@ variant run in process (no Ray here: tests/test_batch_ray.py runs the batch on a
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import subprocess
 import sys
@@ -239,9 +240,19 @@ def test_a_variant_runs_from_the_bundle_without_the_hand_folder(tmp_path):
     assert header["hand_folder"] == str(origin) and header["hand_digest"]
     assert yaml.safe_load(header["task"]["yaml"])["object"]["mass_kg"] == 0.05
     assert header["batch"]["params"] == {"object.mass_kg": 0.05}
+    t = ok.timing  # each phase timed, wall and CPU; the first variant says where it ran
+    assert {"load_s", "plan_s", "output_s", "validate_s", "plan_cpu_s", "gc_s"} <= set(t)
+    assert sum(t[f"{p}_s"] for p in ("load", "plan", "output", "validate")) <= t["total_s"]
+    assert t["plan_s"] >= ok.plan_time_s and t["validate_s"] >= ok.validate_time_s
+    assert t["solvers_compiled"] >= 1
+    assert t["synthesis_generated_c"] + t["synthesis_compiling"] <= t["solvers_compiled"]
+    assert ok.wall_s == t["total_s"] and t["ended_at"] >= t["started_at"]
+    assert ok.environment["nice"] == os.nice(0) and "threadpools" in ok.environment
     heavy = runner.run(jobs[variants[1].id], bundle)
     assert heavy.status == "infeasible" and "torque cap" in heavy.message
     assert heavy.trajectory is None and heavy.worker_variant == 2
+    assert heavy.environment == {} and "plan_s" in heavy.timing
+    assert "validate_s" not in heavy.timing  # not planned: never validated
     other = runner.run(jobs[variants[2].id], bundle)
     again = runner.run(jobs[variants[0].id], bundle)  # after another plan in this process
     assert other.status == again.status == OK
@@ -305,6 +316,24 @@ def test_the_journal_never_claims_an_incomplete_plan(tmp_path):
         assert [r["variant"] for r in d.rows(v)] == [v[1].id]  # nor does the index list it
     lines = (tmp_path / "records.jsonl").read_text().splitlines()
     assert len(lines) == 2 and all(json.loads(x) for x in lines)  # the torn line is gone
+
+
+def test_a_plan_file_changed_after_it_was_checked_is_not_done(tmp_path):
+    """The folder remembers the plan files whose digest it checked (the index is rewritten
+    every few seconds); a file rewritten since, even at the same length, is checked again."""
+    s = sweep({"object.mass_kg": [0.04]})
+    v = s.variants()
+    with BatchDir(tmp_path) as d:
+        rec = d.record(v[0], VariantOutcome(v[0].id, OK, trajectory=_fake_trajectory(tmp_path)),
+                       1, "x")
+        plan = tmp_path / rec["plan_file"]
+        assert d.is_done(v[0].id) and d.is_done(v[0].id)
+        data = bytearray(plan.read_bytes())
+        data[-1] ^= 0xFF
+        plan.write_bytes(bytes(data))
+        assert not d.is_done(v[0].id)
+        plan.unlink()
+        assert not d.is_done(v[0].id) and d.rows(v) == []
 
 
 def test_the_index_tables_agree(tmp_path):

@@ -75,6 +75,7 @@ class BatchReport:
     address: str = "local"
     startup_s: float = 0.0  # Ray started or joined, the worker actors up [s]
     run_s: float = 0.0  # from the first variant handed out to the last result [s]
+    run_started_at: float = 0.0  # when the first variant was handed out [s since the epoch]
     worker_s: float = 0.0  # the variants' time on their workers, summed [s]
     record_s: float = 0.0  # the driver's time writing plans and records, summed [s]
     wall_s: float = 0.0
@@ -280,6 +281,7 @@ def _run_on_ray(report: BatchReport, bdir: BatchDir, todo: list[Variant],
                  timeout=ACTOR_START_WAIT_S)
         report.startup_s = time.perf_counter() - t0
         t_run = time.perf_counter()
+        report.run_started_at = time.time()
         pending = collections.deque(v.id for v in todo)
         attempts: dict[str, int] = collections.Counter()
         inflight: dict[Any, tuple[Any, str]] = {}

@@ -24,6 +24,7 @@ import gc
 import math
 import os
 import socket
+import threading
 import time
 from dataclasses import dataclass, field
 from typing import Any
@@ -113,6 +114,7 @@ class PhaseClock:
         self._gc_t0 = 0.0
         self._t0 = time.perf_counter()
         self._c0 = time.process_time()
+        self.started_at = time.time()
 
     def _on_gc(self, phase: str, info: dict[str, Any]) -> None:
         if phase == "start":
@@ -129,6 +131,7 @@ class PhaseClock:
         if self._on_gc in gc.callbacks:
             gc.callbacks.remove(self._on_gc)
         self.total_wall = time.perf_counter() - self._t0
+        self.ended_at = time.time()
         self.total_cpu = time.process_time() - self._c0
 
     def phase(self, name: str) -> _Phase:
@@ -136,12 +139,14 @@ class PhaseClock:
 
     def summary(self) -> dict[str, float]:
         """`<phase>_s` and `<phase>_cpu_s` per phase run, `total_s`, `total_cpu_s`, `gc_s`,
-        `gc_runs` (wall and CPU seconds), and the planner's solver counts (`extra`)."""
+        `gc_runs` (wall and CPU seconds), `started_at` and `ended_at` (the worker's clock, s
+        since the epoch), and the planner's build time and solver counts (`extra`)."""
         out: dict[str, float] = {}
         for name in self.wall:
             out[f"{name}_s"] = self.wall[name]
             out[f"{name}_cpu_s"] = self.cpu[name]
-        out.update(total_s=getattr(self, "total_wall", math.nan),
+        out.update(started_at=self.started_at, ended_at=getattr(self, "ended_at", math.nan),
+                   total_s=getattr(self, "total_wall", math.nan),
                    total_cpu_s=getattr(self, "total_cpu", math.nan), gc_s=self.gc_s,
                    gc_runs=float(self.gc_runs), **self.extra)
         return out
@@ -185,6 +190,7 @@ def process_environment() -> dict[str, Any]:
                                       if line.startswith("Threads:")), None)
     except OSError:
         out["os_threads"] = None
+    out["python_threads"] = sorted(t.name for t in threading.enumerate())
     out["nice"] = os.nice(0) if hasattr(os, "nice") else None
     out["cpus"] = (sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity")
                    else None)
