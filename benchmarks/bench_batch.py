@@ -26,7 +26,8 @@ rounds are printed last (with each round's figures, so the spread shows).
 
 Printed besides: variants/min of each run; Ray's own part of each Ray run (the time its workers
 stood idle between variants: workers × run time − the variants' time on them, per variant, and
-the driver's recording, which runs while the workers plan); the per-variant breakdown on the
+the driver's recording, which runs while the workers plan; the cores the workers, the driver
+and every other process used meanwhile); the per-variant breakdown on the
 worker (phases load, plan, output, validate; wall and CPU time of the process; Python's GC),
 medians over every round, for each process's first variant and for its later ones, loop against
 Ray; and each side's process environment (niceness, thread variables, BLAS pools, OS threads).
@@ -112,15 +113,74 @@ def loop_in_child(args, out: Path) -> dict:
     return json.loads(result.read_text())
 
 
+def cpu_by_process() -> dict[int, tuple[int, float]]:
+    """(parent pid, CPU time: user + system [s]) of every process this one can see, by pid."""
+    tick = os.sysconf("SC_CLK_TCK")
+    out = {}
+    for proc in Path("/proc").iterdir():
+        if proc.name.isdigit():
+            try:
+                fields = (proc / "stat").read_text().rsplit(")", 1)[1].split()
+            except OSError:
+                continue
+            out[int(proc.name)] = (int(fields[1]), (int(fields[11]) + int(fields[12])) / tick)
+    return out
+
+
+def descendants(procs: dict[int, tuple[int, float]], root: int) -> set[int]:
+    children: dict[int, list[int]] = {}
+    for pid, (ppid, _) in procs.items():
+        children.setdefault(ppid, []).append(pid)
+    out, todo = set(), [root]
+    while todo:
+        for child in children.get(todo.pop(), []):
+            if child not in out:
+                out.add(child)
+                todo.append(child)
+    return out
+
+
+class CpuWindow:
+    """The CPU the other processes used while the workers ran: snapshots of every process's CPU
+    time at the first and at the last recorded variant (`on_record` of `run_batch`)."""
+
+    def __init__(self, n: int) -> None:
+        self.n, self.seen, self.snaps = n, 0, []
+
+    def __call__(self, rec: dict) -> None:
+        self.seen += 1
+        if self.seen in (1, self.n):
+            self.snaps.append((time.perf_counter(), cpu_by_process()))
+
+    def shares(self, worker_pids: set[int]) -> dict[str, float]:
+        """Mean cores used over the window by the driver, the workers, Ray's other processes
+        (the local runtime: GCS, raylet, agents, idle workers; the driver's descendants) and
+        every other process of the machine (other work: the load)."""
+        if len(self.snaps) < 2:
+            return {}
+        (t0, a), (t1, b) = self.snaps[0], self.snaps[-1]
+        used = {pid: cpu - (a[pid][1] if pid in a else 0.0) for pid, (_, cpu) in b.items()}
+        me = os.getpid()
+        ray_pids = descendants(b, me) - worker_pids
+        out = {"driver": used.get(me, 0.0),
+               "workers": sum(v for pid, v in used.items() if pid in worker_pids),
+               "ray": sum(v for pid, v in used.items() if pid in ray_pids),
+               "others": sum(v for pid, v in used.items()
+                             if pid != me and pid not in worker_pids and pid not in ray_pids)}
+        return {k: v / (t1 - t0) for k, v in out.items()}
+
+
 def ray_run(sweep, out: Path, workers: int) -> dict:
     from dexbot.batch.runner import run_batch
 
-    rep = run_batch(sweep, out, workers=workers, progress=False)
-    n = len(rep.variants)
+    n = len(sweep.variants())
+    window = CpuWindow(n)
+    rep = run_batch(sweep, out, workers=workers, progress=False, on_record=window)
     assert rep.done_now == n and not rep.interrupted, rep
+    pids = {int(r["worker"].rsplit(":", 1)[1]) for r in rep.rows}
     return {"run_s": rep.run_s, "record_s": rep.record_s, "worker_s": rep.worker_s,
             "startup_s": rep.startup_s, "rows": rep.rows, "workers": rep.workers,
-            "run_started_at": rep.run_started_at}
+            "run_started_at": rep.run_started_at, "cores": window.shares(pids)}
 
 
 def idle_parts(run: dict) -> dict[str, float]:
@@ -269,6 +329,16 @@ def main() -> int:
               f"{median([x['gaps'] for x in parts]) * 1e3:.0f} ms, tail "
               f"{median([x['tail'] for x in parts]) * 1e3:.0f} ms; recording {rec:.0f} ms "
               f"({where})")
+    for mode in ("1w", "2w"):
+        cores = [run["cores"] for run in by_mode[mode] if run.get("cores")]
+        if cores:
+            print(f"  cores used while {mode} ran (from its first recorded variant to its last; "
+                  f"median of the rounds): workers "
+                  f"{median([c['workers'] for c in cores]):.2f}, driver "
+                  f"{median([c['driver'] for c in cores]):.3f}, Ray's other processes "
+                  f"{median([c['ray'] for c in cores]):.3f} (GCS, raylet, agents, idle "
+                  f"workers); the rest of the machine {median([c['others'] for c in cores]):.2f}"
+                  f" (other work: the load)")
     cpu_over = [100.0 * (cpu_per_variant(a) - cpu_per_variant(b)) / cpu_per_variant(b)
                 for a, b in zip(by_mode["1w"], by_mode["loop"], strict=True)]
     print(f"  CPU time per variant, 1 Ray worker against the loop: {median(cpu_over):+.1f} % "

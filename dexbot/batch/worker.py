@@ -252,6 +252,11 @@ class VariantRunner:
         self._count = 0
         self._versions = software_versions()
         self.worker = f"{socket.gethostname()}:{os.getpid()}"
+        # the ~150 000 objects the imports made live as long as the process: kept out of the
+        # GC's full collections, which otherwise walk them all (measured: 27 collections,
+        # 0.1-0.2 s, in a process's first variant)
+        gc.collect()
+        gc.freeze()
 
     def hand(self, bundle: HandBundle) -> Any:
         """The hand of `bundle`, loaded once from its files written in this process."""
