@@ -37,6 +37,7 @@ class _Warm:
     x: Vec
     lam_x: Vec
     lam_g: Vec
+    before: Vec | None = None  # x of the solve before this one
 
 
 class HandSynthesizer:
@@ -173,6 +174,13 @@ class HandSynthesizer:
             else:  # the joints at constant velocity (SQP iterations over the eight scenarios:
                 # 990 -> 895); not while a contact approaches (there it stalled once more)
                 x0[L.q] = np.clip(2.0 * fr.q_prev - fr.q_prev2, lbx[L.q], ubx[L.q])
+                if (w.before is not None and np.array_equal(w.x[L.q], fr.q_prev)
+                        and np.array_equal(w.before[L.q], fr.q_prev2)):
+                    # the last two solves were the last two frames: the hand points at
+                    # constant velocity too (SQP iterations over the twelve scenarios 1299 ->
+                    # 1170; extrapolating p as well: no fewer)
+                    for sl in L.h:
+                        x0[sl] = w.x[sl] + (w.x[sl] - w.before[sl])
             lam_x0, lam_g0 = w.lam_x, w.lam_g
         if self._call is None or self._call.function is not self._solver:
             self._call = BufferedFunction(self._solver)
@@ -193,7 +201,8 @@ class HandSynthesizer:
         xv = np.maximum(lbx - x, 0.0) + np.maximum(x - ubx, 0.0)
         max_res = float(max(viol.max(initial=0.0), xv.max(initial=0.0)))
         success = bool(stats.get("success", False)) or max_res < 1e3 * o.tol
-        self._warm = _Warm(x, sol["lam_x"].copy(), sol["lam_g"].copy())
+        self._warm = _Warm(x, sol["lam_x"].copy(), sol["lam_g"].copy(),
+                           None if self._warm is None else self._warm.x)
         iterations = stats.get("iter_count")
         if iterations is None:
             it = stats.get("iterations")
