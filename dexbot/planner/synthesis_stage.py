@@ -45,6 +45,7 @@ class SynthesisStage:
         self.forces = forces
         self.cache = cache
         self.options = options
+        self._solvers: dict[bool, list[SynthesisOptions]] = {}  # approaching -> `solvers`
 
     def solvers(self, inputs: list[ContactInput]) -> list[SynthesisOptions]:
         """The solvers a frame is tried with, in order: the SQP, its convexified retry, Ipopt
@@ -53,16 +54,21 @@ class SynthesisStage:
         stalls (measured on the heavy lift: it failed on 2 of the 6 approach frames before,
         4 of 6 after the retry, each failure 7-13 iterations; convexified: 4-7 iterations, all
         six)."""
+        approaching = any(np.any(ci.gap != 0) for ci in inputs)
+        solvers = self._solvers.get(approaching)
+        if solvers is not None:  # made once per run (options are frozen)
+            return solvers
         opt = self.options
         solvers = [opt.synthesis]
         if opt.synthesis.solver is NLPSolver.SQP and not opt.synthesis.convexify:
             solvers.append(opt.synthesis.convexified())
-            if any(np.any(ci.gap != 0) for ci in inputs):
+            if approaching:
                 solvers.reverse()
         if opt.fallback_ipopt and opt.synthesis.solver is not NLPSolver.IPOPT:
             solvers.append(SynthesisOptions(solver=NLPSolver.IPOPT,
                                             regularization=opt.synthesis.regularization,
                                             tol=opt.synthesis.tol, max_iter=200))
+        self._solvers[approaching] = solvers
         return solvers
 
     def solve(self, k: int, contacts: list[Contact], plan: ForcePlan, q_prev: Vec,

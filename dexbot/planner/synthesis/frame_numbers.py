@@ -153,14 +153,17 @@ def slip_bounds(c: ContactInput) -> Bounds:
     return FREE
 
 
+_FAMILIES = (("coincidence", coincidence_bounds), ("separation", separation_bounds),
+             ("tangency", tangency_bounds), ("slip", slip_bounds))
+"""The contact row families whose bounds depend on the frame, with their bounds."""
+
+
 def row_bounds(nlp: SynthesisNLP, fr: FrameInput) -> tuple[Vec, Vec]:
     """(lbg, ubg) of frame `fr`: the default bounds with each contact's and line's state."""
     lbg = nlp.g_lo.copy()
     ubg = nlp.g_hi.copy()
     for rows, c in zip(nlp.layout.contact_rows, fr.contacts, strict=True):
-        fams = {"coincidence": coincidence_bounds, "separation": separation_bounds,
-                "tangency": tangency_bounds, "slip": slip_bounds}
-        for name, bound in fams.items():
+        for name, bound in _FAMILIES:
             lbg[rows[name]], ubg[rows[name]] = FREE if not c.enforce_contact else bound(c)
     for j, sl in nlp.layout.line_rows.items():
         on = bool(np.any(line_wrench(fr, j)))
