@@ -7,9 +7,9 @@ those compiles (their wall time is the cold-start compile cost) and a second run
 solver built and compiled measures the steady state: frames/s of the whole loop (force
 planning, synthesis, contact updates), its ratio to the task's frame rate (issue 14's goal:
 ≥ 10), the same from the planning thread's CPU time (what other load distorts least), and per
-frame the force-QP and synthesis times; fallbacks (Ipopt frames, frames of the convexified
-SQP, force-QP fallback windows) are counted. A scenario that cannot be planned is reported
-with its error and left out of the minima.
+frame the force-QP and synthesis times and the SQP iterations; fallbacks (Ipopt frames,
+frames of the convexified SQP, force-QP fallback windows) are counted. A scenario that
+cannot be planned is reported with its error and left out of the minima.
 
 Usage: python benchmarks/bench_plan.py [NAME ...] [--solver sqp|ipopt] [--no-jit]
        [--fresh-cache]   (compile into an empty temporary cache: the full cold-start cost)
@@ -52,7 +52,8 @@ def main() -> None:
           f"{os.getloadavg()[0]:.2f} on {os.cpu_count()} cores")
     options = PlanOptions(synthesis=SynthesisOptions(solver=args.solver, jit=args.jit))
     print(f"{'scenario':<16} {'frames':>6} {'fps':>7} {'x rt':>6} {'cpu fps':>7} {'cpu x rt':>8} "
-          f"{'ms/frame':>9} {'cpu ms':>7} {'force ms':>9} {'synth ms':>9} {'ipopt':>5} "
+          f"{'ms/frame':>9} {'cpu ms':>7} {'force ms':>9} {'synth ms':>9} {'it/f':>5} "
+          f"{'ipopt':>5} "
           f"{'cvx':>4} {'qp fb':>5} {'startup s':>9} {'compile s':>9} {'C':>3} {'added':>5} "
           f"{'residual':>9}")
     fps_all, rt_all = [], []
@@ -72,6 +73,7 @@ def main() -> None:
         s = second.stats
         steady = np.array([r.frame_time_s for r in second.records[1:]])
         cpu = np.array([r.frame_thread_s for r in second.records[1:]])
+        iters = float(np.mean([r.iterations for r in second.records[1:]]))
         fps = 1.0 / float(steady.mean())
         cpu_fps = 1.0 / float(cpu.mean())
         rate = float(task.planner.frame_rate_hz)
@@ -81,14 +83,16 @@ def main() -> None:
               f"{cpu_fps:>7.1f} {cpu_fps / rate:>8.2f} "
               f"{1e3 * steady.mean():>9.2f} {1e3 * cpu.mean():>7.2f} "
               f"{1e3 * s['force_time_s_mean']:>9.2f} "
-              f"{1e3 * s['synthesis_time_s_mean']:>9.2f} {s['ipopt_fallbacks']:>5} "
+              f"{1e3 * s['synthesis_time_s_mean']:>9.2f} {iters:>5.2f} "
+              f"{s['ipopt_fallbacks']:>5} "
               f"{s['convexified_sqp_frames']:>4} "
               f"{s['force_qp_fallbacks']:>5} {first.stats['startup_time_s']:>9.2f} "
               f"{compile_wait:>9.2f} {compiled:>3} {s['contacts_added']:>5} "
               f"{s['max_residual']:>9.1e}")
     print("(x rt: frames/s over the task's frame rate; cpu fps, cpu x rt, cpu ms: from the "
           "planning thread's CPU time per frame, less sensitive to other load; force/synth ms: "
-          "wall time per frame; ipopt, cvx: frames solved by Ipopt, by the convexified SQP; "
+          "wall time per frame; it/f: SQP iterations per frame; ipopt, cvx: frames solved by "
+          "Ipopt, by the convexified SQP; "
           "startup: first run, not steady; compile: waiting for the background compiles after "
           "it; C: solvers on generated C)")
     print(f"load average {os.getloadavg()[0]:.2f} at the end")
