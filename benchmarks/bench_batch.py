@@ -187,7 +187,8 @@ def idle_parts(run: dict) -> dict[str, float]:
     """Where the workers of a run stood idle, summed over the workers, per variant [s]: before
     their first variant (`head`), between two variants (`gaps`: the result sent back and the
     next variant handed out; the loop's recording), after their last (`tail`: waiting for the
-    other workers' last variants)."""
+    other workers' last variants). From the processes' wall clocks (`time.time`): a few ms of
+    error, so the loop's tail, its last recording, may print a little below zero."""
     n = len(run["rows"])
     start, end = run["run_started_at"], run["run_started_at"] + run["run_s"]
     head = gaps = tail = 0.0
