@@ -52,18 +52,11 @@ from numpy.typing import ArrayLike
 from dexbot.bus.base import Command, Feedback, FloatArray, TorqueMode
 from dexbot.errors import ConfigError
 from dexbot.robot import Hand
+from dexbot.robot.stiffness import position_stiffness
 
-# The divisor between Position P Gain(84) and the proportional gain (ROBOTIS e-manual, X series).
-P_GAIN_DIVISOR = 128.0
-
-
-def nominal_stiffness(hand: Hand) -> FloatArray:
-    """Nominal position stiffness of each joint's servo [N·m/rad] (see the module docstring)."""
-    units = hand.units
-    gains = np.array([s.position_p_gain for s in hand.servos], dtype=np.float64)
-    current_unit = np.where(np.isfinite(units.current_unit_A), units.current_unit_A, 0.0)
-    k_i = gains / P_GAIN_DIVISOR * current_unit * units.ticks_per_rad  # [A/rad]
-    return np.asarray(units.torque_constant_Nm_per_A * k_i, dtype=float)
+nominal_stiffness = position_stiffness
+"""Nominal position stiffness of each joint's servo [N·m/rad]: `dexbot.robot.stiffness.
+position_stiffness` (Position P Gain / P_GAIN_DIVISOR, see the module docstring)."""
 
 
 def fit_stiffness(
