@@ -445,3 +445,39 @@ def test_a_killed_driver_loses_at_most_the_last_cycle(leap_hand, tmp_path):
     assert not before.complete and before.truncated_bytes < before.cycles.dtype.itemsize + 5
     assert len(before.cycles) > 10
     assert "INCOMPLETE" in summarise(before)
+
+
+def test_play_and_bridge_share_one_set_of_playback_options():
+    """`dexbot bridge` takes every playback option of `dexbot play` (e.g. --on-overrun stop)
+    and builds the same PlaybackConfig from it; the choices are the driver's own."""
+    import argparse
+
+    from dexbot.cli import bridge as bridge_cli
+    from dexbot.cli import play as play_cli
+    from dexbot.driver.settings import END_ACTIONS, OVERRUN_ACTIONS, REST_POSES
+
+    def parse(module, argv):
+        parser = argparse.ArgumentParser()
+        module.configure(parser)
+        return parser.parse_args(argv)
+
+    common = ["--on-overrun", "stop", "--end", "hold", "--comm-errors", "7", "--rate", "120"]
+    played = play_cli.request_from(parse(play_cli, ["p.npz", "--port", "/dev/x", *common]))
+    bridged = bridge_cli.request_from(parse(bridge_cli, ["--port", "/dev/x", *common]))
+    assert bridged.playback.on_overrun == played.config.on_overrun == "stop"
+    assert bridged.playback.end == "hold" and bridged.playback.max_consecutive_comm_errors == 7
+    assert bridged.playback.rate_hz == played.config.rate_hz == 120.0
+    choices = {
+        a.dest: tuple(a.choices) for a in _actions(play_cli) if a.choices is not None
+    }
+    assert choices["on_overrun"] == OVERRUN_ACTIONS
+    assert choices["end"] == choices["on_fault"] == END_ACTIONS
+    assert choices["rest"] == REST_POSES
+
+
+def _actions(module):
+    import argparse
+
+    parser = argparse.ArgumentParser()
+    module.configure(parser)
+    return parser._actions

@@ -21,90 +21,17 @@ from __future__ import annotations
 import argparse
 import contextlib
 import sys
-from pathlib import Path
 from typing import Any
+
+from dexbot.cli.playback_options import (
+    add_playback_options,
+    packet_timeout_s,
+    playback_config,
+    torque_mode,
+)
 
 DEFAULT_LISTEN = "tcp://127.0.0.1:5555"
 DEFAULT_PUBLISH = "tcp://127.0.0.1:5556"
-
-# (flags, keyword arguments of add_argument): the settings shared with `dexbot play`, same
-# names, same defaults.
-_PLAYBACK_OPTIONS: tuple[tuple[tuple[str, ...], dict[str, Any]], ...] = (
-    (("--baud",), {"type": int, "help": "baud rate [bps] (default: the hand's)"}),
-    (
-        ("--rate",),
-        {
-            "type": float,
-            "help": "cycle rate [Hz] (default: the highest the bus sustains, at most --max-rate)",
-        },
-    ),
-    (("--max-rate",), {"type": float, "default": 1000.0, "help": "[Hz] (default 1000)"}),
-    (
-        ("--mode",),
-        {
-            "choices": ("current-position", "position", "current"),
-            "help": "torque realisation (default: the servo map's operating mode)",
-        },
-    ),
-    (
-        ("--stiffness",),
-        {"type": float, "help": "calibrated position stiffness [N·m/rad] (default: nominal)"},
-    ),
-    (
-        ("--end",),
-        {
-            "choices": ("rest", "hold"),
-            "default": "rest",
-            "help": "when the client goes away and on a signal: ramp to rest (default) or hold",
-        },
-    ),
-    (
-        ("--on-fault",),
-        {
-            "choices": ("rest", "hold"),
-            "default": "hold",
-            "help": "after a fault (and lost input): hold where the hand is (default) or rest",
-        },
-    ),
-    (
-        ("--rest",),
-        {
-            "choices": ("start", "zero", "first"),
-            "default": "start",
-            "help": "the rest pose: where the hand started (default), zero, the first target",
-        },
-    ),
-    (("--hold-s",), {"type": float, "default": 0.3, "help": "hold time [s] (default 0.3)"}),
-    (
-        ("--ramp-speed",),
-        {
-            "type": float,
-            "default": 0.5,
-            "help": "peak joint speed of the ramps (to far targets, to rest) [rad/s] (default 0.5)",
-        },
-    ),
-    (
-        ("--tracking-limit",),
-        {"type": float, "default": 0.35, "help": "tracking error that stops [rad] (default 0.35)"},
-    ),
-    (
-        ("--max-temperature",),
-        {"type": float, "default": 65.0, "help": "servo temperature that stops [°C] (default 65)"},
-    ),
-    (
-        ("--watchdog-ms",),
-        {"type": int, "help": "Bus Watchdog [ms] (default 100; --sim: 1000), 0 = off"},
-    ),
-    (
-        ("--packet-timeout-ms",),
-        {"type": float, "help": "how long to wait for a servo's reply [ms] (--sim: 250)"},
-    ),
-    (
-        ("--comm-errors",),
-        {"type": int, "default": 5, "help": "consecutive communication errors before the end"},
-    ),
-    (("--log",), {"type": Path, "help": "log file (default: bridge.<time>.playlog)"}),
-)
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -180,8 +107,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help="a target outside the limits is clamped (default; the state names the joints) "
         "or refused, with the safe end",
     )
-    for flags, kwargs in _PLAYBACK_OPTIONS:
-        parser.add_argument(*flags, **kwargs)
+    add_playback_options(parser)
     parser.add_argument("--no-progress", action="store_true", help="no status line")
     demo = parser.add_argument_group("--demo-client")
     demo.add_argument("--joint", help="the joint to move (default: the hand's second joint)")
@@ -204,37 +130,13 @@ def _err(line: str) -> None:
         print(line, file=sys.stderr, flush=True)
 
 
-MODES = ("current-position", "position", "current")
-
-
 def request_from(args: argparse.Namespace) -> Any:
     """The `BridgeRequest` the command line asks for."""
     from dexbot.bridge.follow import FollowConfig
     from dexbot.bridge.session import BridgeRequest
-    from dexbot.bus.base import TorqueMode
-    from dexbot.driver.playback import PlaybackConfig
-    from dexbot.driver.safety import LimitAction, ReadbackLimits
+    from dexbot.driver.safety import LimitAction
 
-    modes = {
-        "current-position": TorqueMode.CURRENT_POSITION,
-        "position": TorqueMode.POSITION,
-        "current": TorqueMode.CURRENT,
-    }
-    timeout = args.packet_timeout_ms
-    playback = PlaybackConfig(
-        rate_hz=args.rate,
-        max_rate_hz=args.max_rate,
-        readback=ReadbackLimits(
-            tracking_error_rad=args.tracking_limit, max_temperature_C=args.max_temperature
-        ),
-        max_consecutive_comm_errors=args.comm_errors,
-        end=args.end,
-        on_fault=args.on_fault,
-        rest=args.rest,
-        hold_s=args.hold_s,
-        ramp_speed_rad_s=args.ramp_speed,
-        progress=False,
-    )
+    playback = playback_config(args, progress=False)
     follow = FollowConfig(
         input_timeout_s=args.input_timeout_ms * 1e-3,
         end_after_s=args.end_after_ms * 1e-3,
@@ -253,10 +155,10 @@ def request_from(args: argparse.Namespace) -> Any:
         publish=args.publish,
         allow_remote=args.allow_remote,
         baud=args.baud,
-        mode=modes[args.mode] if args.mode else None,
+        mode=torque_mode(args),
         stiffness=args.stiffness,
         watchdog_ms=args.watchdog_ms,
-        packet_timeout_s=None if timeout is None else timeout * 1e-3,
+        packet_timeout_s=packet_timeout_s(args),
         log=args.log,
         playback=playback,
         follow=follow,

@@ -22,33 +22,25 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from dexbot.bus.base import Command, TorqueMode
+from dexbot.bus.base import Command
 from dexbot.bus.sdk_bus import SdkBus, SdkBusConfig
+from dexbot.cli.playback_options import (
+    add_playback_options,
+    packet_timeout_s,
+    playback_config,
+    torque_mode,
+)
 from dexbot.driver.interrupts import deferred, trace_phase
 from dexbot.driver.limiter import CommandLimiter, LimitAction, validate_stream
-from dexbot.driver.monitor import ReadbackLimits
 from dexbot.driver.resample import resample
 from dexbot.driver.result import PlaybackResult
-from dexbot.driver.session import (
-    DEFAULT_WATCHDOG_MS,
-    SIM_PACKET_TIMEOUT_S,
-    SIM_WATCHDOG_MS,
-    PlayRequest,
-    Prepared,
-    play,
-    prepare,
-)
-from dexbot.driver.settings import END_ACTIONS, OVERRUN_ACTIONS, REST_POSES, PlaybackConfig
+from dexbot.driver.session import PlayRequest, Prepared, play, prepare
+from dexbot.driver.settings import PlaybackConfig
 from dexbot.driver.trajectory_check import TrajectoryRefusedError, ValidationReport
 from dexbot.errors import DexbotError
 from dexbot.robot.stiffness import torque_ticks
 from dexbot.trajectory import Trajectory
 
-MODES = {
-    "current-position": TorqueMode.CURRENT_POSITION,
-    "position": TorqueMode.POSITION,
-    "current": TorqueMode.CURRENT,
-}
 DRY_RUN_RATE_HZ = 500.0
 
 
@@ -83,121 +75,18 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help="play a plan made for another hand description (or that records none) against "
         "this hand's limits; without it such a plan is refused",
     )
-    parser.add_argument("--baud", type=int, help="baud rate [bps] (default: the hand's)")
-    parser.add_argument(
-        "--rate",
-        type=float,
-        help="stream rate [Hz] (default: the highest the bus sustains, at most --max-rate)",
-    )
-    parser.add_argument("--max-rate", type=float, default=1000.0, help="[Hz] (default 1000)")
-    parser.add_argument(
-        "--mode",
-        choices=sorted(MODES),
-        help="torque realisation (default: the servo map's operating mode)",
-    )
-    parser.add_argument(
-        "--stiffness",
-        type=float,
-        help="calibrated position stiffness [N·m/rad] for every joint (default: nominal)",
-    )
     parser.add_argument(
         "--on-limit",
         choices=[a.value for a in LimitAction],
         default="clamp",
         help="a goal outside the limits at run time is clamped (default) or stops playback",
     )
-    parser.add_argument(
-        "--end",
-        choices=END_ACTIONS,
-        default="rest",
-        help="after the plan and on a signal (Ctrl-C, SIGTERM, SIGHUP): ramp to rest (default) "
-        "or hold",
-    )
-    parser.add_argument(
-        "--on-fault",
-        choices=END_ACTIONS,
-        default="hold",
-        help="after a fault: hold where the hand is (default) or ramp to rest",
-    )
-    parser.add_argument(
-        "--rest",
-        choices=REST_POSES,
-        default="start",
-        help="the rest pose: where the hand started (default), zero, first frame",
-    )
-    parser.add_argument("--hold-s", type=float, default=0.3, help="hold time [s] (default 0.3)")
-    parser.add_argument(
-        "--ramp-speed",
-        type=float,
-        default=0.5,
-        help="peak joint speed of the ramps [rad/s] (default 0.5)",
-    )
-    parser.add_argument(
-        "--tracking-limit",
-        type=float,
-        default=0.35,
-        help="tracking error that stops playback [rad] (default 0.35)",
-    )
-    parser.add_argument(
-        "--max-temperature",
-        type=float,
-        default=65.0,
-        help="servo temperature that stops playback [°C] (default 65)",
-    )
-    parser.add_argument(
-        "--watchdog-ms",
-        type=int,
-        default=None,
-        help=f"Bus Watchdog [ms], 20 ms steps, 0 = off (default {DEFAULT_WATCHDOG_MS}; "
-        f"--sim: {SIM_WATCHDOG_MS})",
-    )
-    parser.add_argument(
-        "--packet-timeout-ms",
-        type=float,
-        default=None,
-        help="how long to wait for a servo's reply [ms] (default: real-servo timing, 2 × wire "
-        "time + 2 ms per cycle and the SDK's ~34 ms per register access; --sim: "
-        f"{SIM_PACKET_TIMEOUT_S * 1e3:.0f}); a mock bus on a busy machine may need more",
-    )
-    parser.add_argument(
-        "--comm-errors",
-        type=int,
-        default=5,
-        help="consecutive communication errors before the safe stop (default 5)",
-    )
-    parser.add_argument(
-        "--on-overrun",
-        choices=OVERRUN_ACTIONS,
-        default="warn",
-        help="when more than 1 %% of the cycles of a window of 500 miss their deadline: say so "
-        "and play on (default), or stop (the --on-fault action, then torque off)",
-    )
-    parser.add_argument("--log", type=Path, help="log file (default: <trajectory>.<time>.playlog)")
+    add_playback_options(parser)
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
-
-
-def _config(args: argparse.Namespace) -> PlaybackConfig:
-    return PlaybackConfig(
-        rate_hz=args.rate,
-        max_rate_hz=args.max_rate,
-        on_limit=LimitAction(args.on_limit),
-        readback=ReadbackLimits(
-            tracking_error_rad=args.tracking_limit, max_temperature_C=args.max_temperature
-        ),
-        max_consecutive_comm_errors=args.comm_errors,
-        on_overrun=args.on_overrun,
-        end=args.end,
-        on_fault=args.on_fault,
-        rest=args.rest,
-        hold_s=args.hold_s,
-        ramp_speed_rad_s=args.ramp_speed,
-        progress=not args.no_progress and sys.stderr.isatty(),
-    )
 
 
 def request_from(args: argparse.Namespace) -> PlayRequest:
     """The `PlayRequest` the command line asks for."""
-    timeout = args.packet_timeout_ms
     return PlayRequest(
         trajectory=args.trajectory,
         port=args.port,
@@ -205,12 +94,12 @@ def request_from(args: argparse.Namespace) -> PlayRequest:
         hand=args.hand,
         allow_hand_mismatch=args.allow_hand_mismatch,
         baud=args.baud,
-        mode=MODES[args.mode] if args.mode else None,
+        mode=torque_mode(args),
         stiffness=args.stiffness,
         watchdog_ms=args.watchdog_ms,
-        packet_timeout_s=None if timeout is None else timeout * 1e-3,
+        packet_timeout_s=packet_timeout_s(args),
         log=args.log,
-        config=_config(args),
+        config=playback_config(args, progress=not args.no_progress and sys.stderr.isatty()),
         command=tuple(sys.argv),
     )
 

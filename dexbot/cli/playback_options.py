@@ -1,0 +1,172 @@
+"""The playback settings `dexbot play` and `dexbot bridge` share: one set of options (same names,
+same defaults) and one builder of the driver's `PlaybackConfig` from them.
+
+Light on purpose (argparse only at import): the driver is imported when a config is built.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import Any
+
+MODE_NAMES = ("current-position", "position", "current")
+"""--mode's choices, in the order of `dexbot.bus.base.TorqueMode`'s realisations."""
+
+# (flags, keyword arguments of add_argument)
+PLAYBACK_OPTIONS: tuple[tuple[tuple[str, ...], dict[str, Any]], ...] = (
+    (("--baud",), {"type": int, "help": "baud rate [bps] (default: the hand's)"}),
+    (
+        ("--rate",),
+        {
+            "type": float,
+            "help": "stream rate [Hz] (default: the highest the bus sustains, at most --max-rate)",
+        },
+    ),
+    (("--max-rate",), {"type": float, "default": 1000.0, "help": "[Hz] (default 1000)"}),
+    (
+        ("--mode",),
+        {
+            "choices": MODE_NAMES,
+            "help": "torque realisation (default: the servo map's operating mode)",
+        },
+    ),
+    (
+        ("--stiffness",),
+        {
+            "type": float,
+            "help": "calibrated position stiffness [N·m/rad] for every joint (default: nominal)",
+        },
+    ),
+    (
+        ("--end",),
+        {
+            "choices": ("rest", "hold"),
+            "default": "rest",
+            "help": "at the end (of the plan; of the bridge: the client went away) and on a "
+            "signal (Ctrl-C, SIGTERM, SIGHUP): ramp to rest (default) or hold",
+        },
+    ),
+    (
+        ("--on-fault",),
+        {
+            "choices": ("rest", "hold"),
+            "default": "hold",
+            "help": "after a fault (the bridge: and lost input): hold where the hand is "
+            "(default) or ramp to rest",
+        },
+    ),
+    (
+        ("--rest",),
+        {
+            "choices": ("start", "zero", "first"),
+            "default": "start",
+            "help": "the rest pose: where the hand started (default), zero, the first frame "
+            "(target)",
+        },
+    ),
+    (("--hold-s",), {"type": float, "default": 0.3, "help": "hold time [s] (default 0.3)"}),
+    (
+        ("--ramp-speed",),
+        {
+            "type": float,
+            "default": 0.5,
+            "help": "peak joint speed of the ramps [rad/s] (default 0.5)",
+        },
+    ),
+    (
+        ("--tracking-limit",),
+        {
+            "type": float,
+            "default": 0.35,
+            "help": "tracking error that stops playback [rad] (default 0.35)",
+        },
+    ),
+    (
+        ("--max-temperature",),
+        {
+            "type": float,
+            "default": 65.0,
+            "help": "servo temperature that stops playback [°C] (default 65)",
+        },
+    ),
+    (
+        ("--watchdog-ms",),
+        {
+            "type": int,
+            "help": "Bus Watchdog [ms], 20 ms steps, 0 = off (default 100; --sim: 1000)",
+        },
+    ),
+    (
+        ("--packet-timeout-ms",),
+        {
+            "type": float,
+            "help": "how long to wait for a servo's reply [ms] (default: real-servo timing, 2 × "
+            "wire time + 2 ms per cycle and the SDK's ~34 ms per register access; --sim: 250); "
+            "a mock bus on a busy machine may need more",
+        },
+    ),
+    (
+        ("--comm-errors",),
+        {
+            "type": int,
+            "default": 5,
+            "help": "consecutive communication errors before the safe stop (default 5)",
+        },
+    ),
+    (
+        ("--on-overrun",),
+        {
+            "choices": ("warn", "stop"),
+            "default": "warn",
+            "help": "when more than 1 %% of the cycles of a window of 500 miss their deadline: "
+            "say so and play on (default), or stop (the --on-fault action, then torque off)",
+        },
+    ),
+    (("--log",), {"type": Path, "help": "log file (default: <trajectory|bridge>.<time>.playlog)"}),
+)
+
+
+def add_playback_options(parser: argparse.ArgumentParser) -> None:
+    """Add PLAYBACK_OPTIONS to `parser`."""
+    for flags, kwargs in PLAYBACK_OPTIONS:
+        parser.add_argument(*flags, **kwargs)
+
+
+def torque_mode(args: argparse.Namespace) -> Any:
+    """The `TorqueMode` --mode names, or None (the servo map's)."""
+    from dexbot.bus.base import TorqueMode
+
+    modes = dict(zip(MODE_NAMES, (TorqueMode.CURRENT_POSITION, TorqueMode.POSITION,
+                                  TorqueMode.CURRENT), strict=True))
+    return modes[args.mode] if args.mode else None
+
+
+def playback_config(args: argparse.Namespace, progress: bool) -> Any:
+    """The driver's `PlaybackConfig` from PLAYBACK_OPTIONS and --on-limit."""
+    from dexbot.driver.limiter import LimitAction
+    from dexbot.driver.monitor import ReadbackLimits
+    from dexbot.driver.settings import PlaybackConfig
+
+    return PlaybackConfig(
+        rate_hz=args.rate,
+        max_rate_hz=args.max_rate,
+        on_limit=LimitAction(args.on_limit),
+        readback=ReadbackLimits(
+            tracking_error_rad=args.tracking_limit, max_temperature_C=args.max_temperature
+        ),
+        max_consecutive_comm_errors=args.comm_errors,
+        on_overrun=args.on_overrun,
+        end=args.end,
+        on_fault=args.on_fault,
+        rest=args.rest,
+        hold_s=args.hold_s,
+        ramp_speed_rad_s=args.ramp_speed,
+        progress=progress,
+    )
+
+
+def packet_timeout_s(args: argparse.Namespace) -> float | None:
+    """--packet-timeout-ms in seconds, or None."""
+    ms = args.packet_timeout_ms
+    return None if ms is None else ms * 1e-3
