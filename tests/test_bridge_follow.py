@@ -231,3 +231,26 @@ def test_references_stay_within_the_limits_and_the_step_limit(leap_hand, schedul
             assert np.all(np.abs(r.q_rad - prev) <= step * (1 + 1e-9))
             prev = r.q_rad
             k += 1
+
+
+def test_the_bridge_and_play_take_their_bus_timing_from_one_implementation():
+    """Watchdog and reply timeout: the same defaults for `dexbot bridge` as for `dexbot play`,
+    on a port and with --sim, and a value given wins."""
+    from pathlib import Path
+
+    from dexbot.bridge.session import BridgeRequest
+    from dexbot.driver.session import (
+        DEFAULT_WATCHDOG_MS,
+        SIM_PACKET_TIMEOUT_S,
+        SIM_WATCHDOG_MS,
+        PlayRequest,
+    )
+
+    for kw, watchdog, timeout in (
+        ({"port": "/dev/x"}, DEFAULT_WATCHDOG_MS, None),
+        ({"sim": True}, SIM_WATCHDOG_MS, SIM_PACKET_TIMEOUT_S),
+        ({"sim": True, "watchdog_ms": 40, "packet_timeout_s": 0.5}, 40, 0.5),
+    ):
+        bridge, play = BridgeRequest(**kw), PlayRequest(Path("p.npz"), **kw)
+        assert bridge.watchdog() == play.watchdog() == watchdog
+        assert bridge.packet_timeout() == play.packet_timeout() == timeout

@@ -26,14 +26,9 @@ from dexbot.bridge.bridge import BridgeRun, Inbox, Outbox
 from dexbot.bridge.follow import FollowConfig
 from dexbot.bridge.transport import StatePublisher, TargetInbox, is_local
 from dexbot.bus.base import Bus, TorqueMode
-from dexbot.driver.interrupts import Interrupted, deferred, pending
+from dexbot.driver.interrupts import deferred
 from dexbot.driver.playback import PlaybackConfig, PlaybackResult
-from dexbot.driver.session import (
-    DEFAULT_WATCHDOG_MS,
-    SIM_PACKET_TIMEOUT_S,
-    SIM_WATCHDOG_MS,
-    resolve_hand,
-)
+from dexbot.driver.session import BusTiming, raise_if_signalled, resolve_hand, torque_mode
 from dexbot.driver.torque import TorqueModel
 from dexbot.errors import ConfigError
 from dexbot.robot import Hand
@@ -47,7 +42,7 @@ def _playback_default() -> PlaybackConfig:
 
 
 @dataclass(frozen=True)
-class BridgeRequest:
+class BridgeRequest(BusTiming):
     """Where the bridge runs and how (SI units; None = the default named in each field).
 
     port: the hand's serial port, or sim: the mock bus, or dry_run: the logic fake (no port);
@@ -87,16 +82,6 @@ class BridgeRequest:
     def target(self) -> str:
         return "sim" if self.sim else "dry run" if self.dry_run else str(self.port)
 
-    def watchdog(self) -> int:
-        if self.watchdog_ms is not None:
-            return self.watchdog_ms
-        return SIM_WATCHDOG_MS if self.sim else DEFAULT_WATCHDOG_MS
-
-    def packet_timeout(self) -> float | None:
-        if self.packet_timeout_s is not None:
-            return self.packet_timeout_s
-        return SIM_PACKET_TIMEOUT_S if self.sim else None
-
     def check_endpoints(self) -> None:
         """Refuse an endpoint other machines can reach unless allow_remote (ConfigError)."""
         for flag, endpoint in (("--listen", self.listen), ("--publish", self.publish)):
@@ -121,14 +106,7 @@ def prepare(request: BridgeRequest) -> Prepared:
     """Load the hand and its torque model and check the endpoints, before any socket or port."""
     request.check_endpoints()
     hand = resolve_hand(request.hand)
-    mode = request.mode
-    if mode is None:
-        modes = {s.operating_mode for s in hand.servos}
-        if len(modes) != 1:
-            raise ConfigError(
-                f"hand {hand.name!r} mixes operating modes {sorted(modes)}; pass --mode"
-            )
-        mode = TorqueMode.from_operating_mode(modes.pop())
+    mode = torque_mode(request.mode, hand)
     return Prepared(hand, mode, TorqueModel.for_hand(hand, mode, request.stiffness))
 
 
@@ -172,33 +150,14 @@ def open_bus(
         return
     from dexbot.bus.sdk_bus import SdkBus, SdkBusConfig
 
-    common: dict[str, Any] = {
-        "baud_rate_bps": request.baud,
-        "mode": mode,
-        "watchdog_ms": request.watchdog(),
-        "packet_timeout_s": request.packet_timeout(),
-        "read_timeout_s": request.packet_timeout(),
-    }
+    common = request.bus_options(request.baud, mode)
     if not request.sim:
         yield SdkBus(hand, SdkBusConfig(port=str(request.port), **common))
         return
     from dexbot.mockbus.process import mock_bus_process
 
-    timeout = request.packet_timeout() or 0.0
-    settings = (
-        f"--sim: Bus Watchdog {request.watchdog()} ms and packet timeout {timeout * 1e3:.0f} ms "
-        f"for a simulated bus on a shared machine (a real port: {DEFAULT_WATCHDOG_MS} ms and "
-        "the real-servo timeouts)"
-    )
     with mock_bus_process(hand, None, None, stop_check=stop_check) as (port, note):
-        yield SdkBus(hand, SdkBusConfig(port=port, notes=(note, settings), **common))
-
-
-def _raise_if_signalled() -> None:
-    """While the mock bus starts (nothing sent yet): a signal stops at once."""
-    signum = pending()
-    if signum is not None:
-        raise Interrupted(signum, "while the mock bus started: nothing was sent to a servo")
+        yield SdkBus(hand, SdkBusConfig(port=port, notes=(note, request.sim_note()), **common))
 
 
 def run_bridge(
@@ -222,7 +181,7 @@ def run_bridge(
         publish = getattr(outbox, "endpoint", "(in-process)")
         _say(echo, f"bridge: targets on {listen}, state on {publish} (hand {prepared.hand.name})")
         header = log_header(request, prepared, listen, publish)
-        with deferred() as deferral, open_bus(request, prepared, _raise_if_signalled) as bus:
+        with deferred() as deferral, open_bus(request, prepared, raise_if_signalled) as bus:
             run = BridgeRun(
                 bus,
                 prepared.hand,

@@ -64,8 +64,51 @@ SIM_PACKET_TIMEOUT_S = 0.25
 """How long `sim` waits for a reply of the mock bus [s] (its worst measured under load: 155 ms)."""
 
 
+class BusTiming:
+    """The Bus Watchdog and the reply timeout of a request on a port or the mock bus (`sim`):
+    a mix-in of `PlayRequest` and `dexbot.bridge.session.BridgeRequest`, which have the fields
+    `sim`, `watchdog_ms` [ms] and `packet_timeout_s` [s] (None: the defaults below)."""
+
+    sim: bool
+    watchdog_ms: int | None
+    packet_timeout_s: float | None
+
+    def watchdog(self) -> int:
+        """The Bus Watchdog [ms]: as given, else SIM_WATCHDOG_MS with sim, DEFAULT_WATCHDOG_MS
+        on a port."""
+        if self.watchdog_ms is not None:
+            return self.watchdog_ms
+        return SIM_WATCHDOG_MS if self.sim else DEFAULT_WATCHDOG_MS
+
+    def packet_timeout(self) -> float | None:
+        """The reply timeout [s]: as given, else SIM_PACKET_TIMEOUT_S with sim, None (the
+        real-servo timeouts of `SdkBusConfig`) on a port."""
+        if self.packet_timeout_s is not None:
+            return self.packet_timeout_s
+        return SIM_PACKET_TIMEOUT_S if self.sim else None
+
+    def bus_options(self, baud: int | None, mode: TorqueMode) -> dict[str, Any]:
+        """The `SdkBusConfig` keywords these settings give (all but the port and notes)."""
+        return {
+            "baud_rate_bps": baud,
+            "mode": mode,
+            "watchdog_ms": self.watchdog(),
+            "packet_timeout_s": self.packet_timeout(),
+            "read_timeout_s": self.packet_timeout(),
+        }
+
+    def sim_note(self) -> str:
+        """What `sim` chose, said once in the bus's notes."""
+        timeout = self.packet_timeout() or 0.0
+        return (
+            f"--sim: Bus Watchdog {self.watchdog()} ms and packet timeout {timeout * 1e3:.0f} "
+            f"ms for a simulated bus on a shared machine (a real port: {DEFAULT_WATCHDOG_MS} ms "
+            "and the real-servo timeouts)"
+        )
+
+
 @dataclass(frozen=True)
-class PlayRequest:
+class PlayRequest(BusTiming):
     """What to play where, and how (SI units; None = the default named in each field).
 
     trajectory: the plan file; port: the hand's serial port, or sim: the mock bus;
@@ -97,15 +140,6 @@ class PlayRequest:
     def target(self) -> str:
         return "sim" if self.sim else str(self.port)
 
-    def watchdog(self) -> int:
-        if self.watchdog_ms is not None:
-            return self.watchdog_ms
-        return SIM_WATCHDOG_MS if self.sim else DEFAULT_WATCHDOG_MS
-
-    def packet_timeout(self) -> float | None:
-        if self.packet_timeout_s is not None:
-            return self.packet_timeout_s
-        return SIM_PACKET_TIMEOUT_S if self.sim else None
 
 
 @dataclass
@@ -141,9 +175,10 @@ def resolve_hand(name: str | os.PathLike[str] | None) -> Hand:
     )
 
 
-def _mode(request: PlayRequest, hand: Hand) -> TorqueMode:
-    if request.mode is not None:
-        return request.mode
+def torque_mode(mode: TorqueMode | None, hand: Hand) -> TorqueMode:
+    """`mode` if given, else the hand's servo map's (one for all its servos, or ConfigError)."""
+    if mode is not None:
+        return mode
     modes = {s.operating_mode for s in hand.servos}
     if len(modes) != 1:
         raise ConfigError(f"hand {hand.name!r} mixes operating modes {sorted(modes)}; pass --mode")
@@ -169,7 +204,7 @@ def prepare(request: PlayRequest, echo: Callable[[str], None] | None = None) -> 
         _say(echo, f"warning: {w}")
     if not report.ok:
         raise TrajectoryRefusedError(report)
-    mode = _mode(request, hand)
+    mode = torque_mode(request.mode, hand)
     model = TorqueModel.for_hand(hand, mode, request.stiffness)
     t, q, qd, u = align_to_hand(traj, hand)
     return Prepared(traj, hand, mode, model, t, q, qd, u, report, warnings)
@@ -225,13 +260,7 @@ def _bus(
     request: PlayRequest, prepared: Prepared, echo: Callable[[str], None] | None
 ) -> Iterator[SdkBus]:
     hand = prepared.hand
-    common: dict[str, Any] = {
-        "baud_rate_bps": request.baud,
-        "mode": prepared.mode,
-        "watchdog_ms": request.watchdog(),
-        "packet_timeout_s": request.packet_timeout(),
-        "read_timeout_s": request.packet_timeout(),
-    }
+    common = request.bus_options(request.baud, prepared.mode)
     if not request.sim:
         if request.port is None:
             raise ConfigError("PlayRequest: expected a port, or sim=True")
@@ -240,20 +269,14 @@ def _bus(
     from dexbot.mockbus.process import mock_bus_process
 
     task = _task_path(prepared.traj.header)
-    timeout = request.packet_timeout() or 0.0
-    settings = (
-        f"--sim: Bus Watchdog {request.watchdog()} ms and packet timeout {timeout * 1e3:.0f} ms "
-        f"for a simulated bus on a shared machine (a real port: {DEFAULT_WATCHDOG_MS} ms and "
-        "the real-servo timeouts)"
-    )
-    with mock_bus_process(hand, task, request.trajectory, stop_check=_raise_if_signalled) as (
+    with mock_bus_process(hand, task, request.trajectory, stop_check=raise_if_signalled) as (
         port,
         note,
     ):
-        yield SdkBus(hand, SdkBusConfig(port=port, notes=(note, settings), **common))
+        yield SdkBus(hand, SdkBusConfig(port=port, notes=(note, request.sim_note()), **common))
 
 
-def _raise_if_signalled() -> None:
+def raise_if_signalled() -> None:
     """While the mock bus starts (nothing sent yet): a signal stops at once."""
     signum = pending()
     if signum is not None:
