@@ -10,12 +10,17 @@ print the summary. The log is written as the run goes (default: `<trajectory>.<t
 in the current folder; none when the port could not be opened). Exit status: 0 only when the
 plan was played to its end and torque off was confirmed; 130/143/129 when SIGINT/SIGTERM/SIGHUP
 stopped it (after the safe end); 2 otherwise. The outcome is the last line.
+
+A plan of several hands: `--port ROLE=DEVICE` per hand (each on its own bus), `--hand
+ROLE=HAND` where a role's hand is not the bundled one its part of the plan names; one clock,
+every check per hand, and any fault or signal on either hand brings both to the safe end.
 """
 
 from __future__ import annotations
 
 import argparse
 import contextlib
+import re
 import sys
 from pathlib import Path
 
@@ -34,10 +39,14 @@ from dexbot.driver.interrupts import deferred, trace_phase
 from dexbot.driver.limiter import CommandLimiter, LimitAction, validate_stream
 from dexbot.driver.resample import resample
 from dexbot.driver.result import PlaybackResult
-from dexbot.driver.session import PlayRequest, Prepared, play, prepare
+from dexbot.driver.session import PlayRequest, Prepared, PreparedSet, play, prepare
 from dexbot.driver.settings import PlaybackConfig
-from dexbot.driver.trajectory_check import TrajectoryRefusedError, ValidationReport
-from dexbot.errors import DexbotError
+from dexbot.driver.trajectory_check import (
+    TrajectoryRefusedError,
+    ValidationReport,
+    merge_reports,
+)
+from dexbot.errors import ConfigError, DexbotError
 from dexbot.robot.stiffness import torque_ticks
 from dexbot.trajectory import Trajectory
 
@@ -55,7 +64,13 @@ class PlaybackFaultError(DexbotError, RuntimeError):
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("trajectory", type=Path, help="a trajectory file (.npz) from `dexbot plan`")
     target = parser.add_mutually_exclusive_group(required=True)
-    target.add_argument("--port", help="serial port of the hand (e.g. /dev/ttyUSB0)")
+    target.add_argument(
+        "--port",
+        action="append",
+        metavar="[ROLE=]DEVICE",
+        help="serial port of the hand (e.g. /dev/ttyUSB0); a plan of several hands: one per "
+        "hand, each on its own bus (--port right=/dev/ttyUSB0 --port left=/dev/ttyUSB1)",
+    )
     target.add_argument(
         "--sim",
         action="store_true",
@@ -66,8 +81,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--hand",
+        action="append",
+        metavar="[ROLE=]HAND",
         help="a bundled hand's name, or a hand folder's path (e.g. ./my_hand); its limits are "
-        "the ones enforced (default: the bundled leap_hand; never taken from the plan file)",
+        "the ones enforced (default: the bundled leap_hand; never taken from the plan file); a "
+        "plan of several hands: --hand ROLE=HAND per role (default: the bundled hand of the "
+        "name the plan records for that role)",
     )
     parser.add_argument(
         "--allow-hand-mismatch",
@@ -85,13 +104,43 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
+ROLE_VALUE = re.compile(r"([a-z0-9_]+)=(.+)")
+"""A ROLE=VALUE option value (a role as the plan file names them: [a-z0-9_]+)."""
+
+
+def by_role(flag: str, values: list[str] | None) -> tuple[str | None, dict[str, str]]:
+    """(the bare value, role → value) of a repeatable ROLE=VALUE option (ConfigError on a
+    role given twice, several bare values, or bare and per-role values mixed)."""
+    bare: list[str] = []
+    roles: dict[str, str] = {}
+    for value in values or []:
+        match = ROLE_VALUE.fullmatch(value)
+        if match is None:
+            bare.append(value)
+            continue
+        role, item = match.groups()
+        if role in roles:
+            raise ConfigError(f"{flag} {role}=...: given twice ({roles[role]}, {item})")
+        roles[role] = item
+    if len(bare) > 1 or (bare and roles):
+        raise ConfigError(
+            f"{flag}: expected one {flag} VALUE for a one-hand plan, or {flag} ROLE=VALUE per "
+            f"hand; found {values}"
+        )
+    return (bare[0] if bare else None), roles
+
+
 def request_from(args: argparse.Namespace) -> PlayRequest:
     """The `PlayRequest` the command line asks for."""
+    port, ports = by_role("--port", args.port)
+    hand, hands = by_role("--hand", args.hand)
     return PlayRequest(
         trajectory=args.trajectory,
-        port=args.port,
+        port=port,
+        ports=ports,
         sim=bool(args.sim),
-        hand=args.hand,
+        hand=hand,
+        hands=hands,
         allow_hand_mismatch=args.allow_hand_mismatch,
         baud=args.baud,
         mode=torque_mode(args),
@@ -150,10 +199,13 @@ def run(args: argparse.Namespace) -> int:
 
 
 def dry_run(
-    args: argparse.Namespace, prepared: Prepared, config: PlaybackConfig
+    args: argparse.Namespace, prepared: Prepared | PreparedSet, config: PlaybackConfig
 ) -> tuple[str, ValidationReport]:
     """What playback would send, computed exactly as it would be, without a port; and the
-    check of the command stream."""
+    check of the command stream. Several hands: each hand's part (its own bus, its own
+    limits), then the one clock they share."""
+    if isinstance(prepared, PreparedSet):
+        return _dry_run_set(args, prepared, config)
     hand, mode, model = prepared.hand, prepared.mode, prepared.model
     t, q, qd, u = prepared.t, prepared.q, prepared.qd, prepared.u
     rate = config.rate_hz or DRY_RUN_RATE_HZ
@@ -216,6 +268,24 @@ def dry_run(
     packet = bus.sync_write_packet(first)
     lines.append(f"first sync write ({len(packet)} bytes): {packet.hex(' ')}")
     return "\n".join(lines), check
+
+
+def _dry_run_set(
+    args: argparse.Namespace, prepared: PreparedSet, config: PlaybackConfig
+) -> tuple[str, ValidationReport]:
+    texts, reports = [], {}
+    for role, part in prepared.parts.items():
+        text, reports[role] = dry_run(args, part, config)
+        texts.append(f"== {role} hand ({part.hand.name}) ==")
+        texts.append(text.split("\n", 1)[1])  # the first line is said once, below
+    lines = [
+        f"dry run: no port is opened, nothing is sent; {len(prepared.parts)} hands "
+        f"({', '.join(prepared.roles)}), each on its own bus, one clock: "
+        f"{len(prepared.t)} frames over {prepared.t[-1] - prepared.t[0]:.3f} s; a fault or a "
+        "signal on either hand brings every hand to the safe end",
+        *texts,
+    ]
+    return "\n".join(lines), merge_reports(str(args.trajectory), reports)
 
 
 def _base_poses(traj: Trajectory, frames: int) -> np.ndarray | None:

@@ -14,6 +14,15 @@ with the log, and stops the target. Signals: see `dexbot.driver.interrupts`; `pl
 from the moment the mock bus is up (a signal while it starts raises `Interrupted`: nothing was
 sent).
 
+Several hands (a plan of format_version 2, `dexbot.trajectory.MultiPlan`): `prepare` loads the
+hand named for each role (`request.hands`; default the bundled hand of the name that role's
+part of the plan records), checks each part against its own hand (digest and every frame;
+one refusal lists every hand's violations, joints named `role/joint`) and joins them into a
+`PreparedSet` (`dexbot.driver.hands.HandSet`); `play` opens one bus per hand (`request.ports`,
+or with `sim` one mock bus process per hand) as one `dexbot.bus.multi_bus.MultiBus` and runs
+the same `Player`: one cycle reads and writes every hand, one clock, and whatever ends the run
+on either hand brings every hand to the safe end, torque off read back on each.
+
 `sim` settings: a simulated bus is a Python process sharing the machine (its replies come
 3-22 ms late on a busy host, 155 ms at worst), so unless given, `sim` uses a Bus Watchdog of
 SIM_WATCHDOG_MS and a packet timeout of SIM_PACKET_TIMEOUT_S, and says so; a real port keeps
@@ -26,15 +35,17 @@ import contextlib
 import os
 import sys
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from dexbot.bus.base import TorqueMode
+from dexbot.bus.base import Bus, TorqueMode
+from dexbot.bus.multi_bus import MultiBus
 from dexbot.bus.sdk_bus import SdkBus, SdkBusConfig
+from dexbot.driver.hands import HandSet, stack_models
 from dexbot.driver.interrupts import Interrupted, deferred, pending
 from dexbot.driver.log import CycleLog
 from dexbot.driver.playback import Player
@@ -47,14 +58,15 @@ from dexbot.driver.trajectory_check import (
     ValidationReport,
     align_to_hand,
     check_plan_hand,
-    read_trajectory,
+    merge_reports,
+    read_plan,
     validate_trajectory,
 )
 from dexbot.errors import ConfigError, HandDescriptionError
 from dexbot.paths import hardware_dir
 from dexbot.robot import Hand
 from dexbot.robot.hand import DEFAULT_HAND, SERVO_MAP_FILE
-from dexbot.trajectory import Trajectory
+from dexbot.trajectory import MultiPlan, Trajectory
 
 DEFAULT_WATCHDOG_MS = 100
 """The servos' Bus Watchdog on a real port [ms]: they stop 100 ms after the host falls silent."""
@@ -119,7 +131,10 @@ class PlayRequest(BusTiming):
     DEFAULT_WATCHDOG_MS, or SIM_WATCHDOG_MS with sim); packet_timeout_s [s] (None: the
     real-servo timeouts, or SIM_PACKET_TIMEOUT_S with sim); log: the log file (None:
     <trajectory stem>.<time>.playlog in the current folder); config: playback settings;
-    command: recorded in the log header.
+    command: recorded in the log header. A plan of several hands: ports, role → that hand's
+    serial port (each hand on its own bus; `port` is for a one-hand plan), and hands, role →
+    a bundled hand's name or a folder's path (None for a role: the bundled hand of the name
+    its part of the plan records; never a folder the plan names).
     """
 
     trajectory: Path
@@ -135,19 +150,26 @@ class PlayRequest(BusTiming):
     log: Path | None = None
     config: PlaybackConfig = field(default_factory=PlaybackConfig)
     command: tuple[str, ...] = ()
+    ports: Mapping[str, str] = field(default_factory=dict)
+    hands: Mapping[str, str] = field(default_factory=dict)
 
     @property
     def target(self) -> str:
-        return "sim" if self.sim else str(self.port)
+        if self.sim:
+            return "sim"
+        if self.ports:
+            return ", ".join(f"{role}={port}" for role, port in self.ports.items())
+        return str(self.port)
 
 
 
 @dataclass
-class Prepared:
-    """A plan checked against the hand it will play on, ready to stream."""
+class _Stream:
+    """The arrays and models one player streams: hand (a `Hand`, or a `HandSet` of several),
+    mode, model; t [s], q [rad], q̇ [rad/s], u [N·m] in its joint order; the check's report
+    and warnings."""
 
-    traj: Trajectory
-    hand: Hand
+    hand: Any
     mode: TorqueMode
     model: TorqueModel
     t: np.ndarray
@@ -156,6 +178,14 @@ class Prepared:
     u: np.ndarray
     report: ValidationReport
     warnings: list[str]
+
+
+@dataclass
+class Prepared(_Stream):
+    """A plan checked against the hand it will play on, ready to stream (`traj`: the plan)."""
+
+    hand: Hand
+    traj: Trajectory = field(kw_only=True)
 
 
 def resolve_hand(name: str | os.PathLike[str] | None) -> Hand:
@@ -185,12 +215,33 @@ def torque_mode(mode: TorqueMode | None, hand: Hand) -> TorqueMode:
     return TorqueMode.from_operating_mode(modes.pop())
 
 
-def prepare(request: PlayRequest, echo: Callable[[str], None] | None = None) -> Prepared:
+def prepare(
+    request: PlayRequest, echo: Callable[[str], None] | None = None
+) -> Prepared | PreparedSet:
     """Read, check and refuse, before any port is opened (see the module docstring); each
-    warning goes to `echo` as it is found."""
+    warning goes to `echo` as it is found. A plan of several hands: a `PreparedSet`, every
+    hand checked against the hand named for its role."""
     source = str(request.trajectory)
-    traj = read_trajectory(request.trajectory)
-    hand = resolve_hand(request.hand)
+    plan = read_plan(request.trajectory)
+    if len(plan.hands) > 1:
+        return _prepare_set(plan, request, source, echo)
+    ((role, traj),) = plan.hands.items()
+    _check_roles(request, plan.roles)
+    name = request.hand or request.hands.get(role)
+    hand = resolve_hand(name)
+    report, warnings = _check_hand(traj, hand, request, source)
+    for w in warnings:
+        _say(echo, f"warning: {w}")
+    if not report.ok:
+        raise TrajectoryRefusedError(report)
+    return _prepared(traj, hand, request, report, warnings)
+
+
+def _check_hand(
+    traj: Trajectory, hand: Hand, request: PlayRequest, source: str
+) -> tuple[ValidationReport, list[str]]:
+    """The plan's digest against the hand's (refused unless allow_hand_mismatch), every frame
+    against its limits: (the report, the warnings)."""
     warnings = []
     try:
         check_plan_hand(traj, hand, source)
@@ -199,15 +250,117 @@ def prepare(request: PlayRequest, echo: Callable[[str], None] | None = None) -> 
             raise
         warnings.append(f"{exc} -- played anyway (--allow-hand-mismatch), within its limits")
     report = validate_trajectory(traj, hand, source=source)
-    warnings += report.warnings
-    for w in warnings:
-        _say(echo, f"warning: {w}")
-    if not report.ok:
-        raise TrajectoryRefusedError(report)
+    return report, warnings + report.warnings
+
+
+def _prepared(
+    traj: Trajectory,
+    hand: Hand,
+    request: PlayRequest,
+    report: ValidationReport,
+    warnings: list[str],
+) -> Prepared:
     mode = torque_mode(request.mode, hand)
     model = TorqueModel.for_hand(hand, mode, request.stiffness)
     t, q, qd, u = align_to_hand(traj, hand)
-    return Prepared(traj, hand, mode, model, t, q, qd, u, report, warnings)
+    return Prepared(hand, mode, model, t, q, qd, u, report, warnings, traj=traj)
+
+
+@dataclass
+class PreparedSet(_Stream):
+    """A plan of several hands, each checked against the hand named for its role, as one chain
+    (`HandSet`: joints `role/joint`, each hand's limits) ready to stream in one cycle.
+
+    hand, mode, model, q, qd, u: the hands' joined in role order (t is the plan's one clock);
+    report: every hand's violations (none: it passed); plan: the plan; parts: role → that
+    hand's `Prepared`.
+    """
+
+    hand: HandSet
+    plan: MultiPlan = field(kw_only=True)
+    parts: dict[str, Prepared] = field(kw_only=True)
+
+    @property
+    def roles(self) -> tuple[str, ...]:
+        return tuple(self.parts)
+
+
+def _check_roles(request: PlayRequest, roles: tuple[str, ...]) -> None:
+    """--port/--hand ROLE=... must name the plan's roles (ConfigError otherwise)."""
+    for flag, given in (("--port", request.ports), ("--hand", request.hands)):
+        unknown = [r for r in given if r not in roles]
+        if unknown:
+            raise ConfigError(
+                f"{flag} {unknown[0]}=...: the plan has no hand of role {unknown[0]!r}; its "
+                f"roles are {', '.join(roles)}"
+            )
+    if len(roles) > 1:
+        if request.hand is not None:
+            raise ConfigError(
+                f"--hand {request.hand}: the plan has {len(roles)} hands ({', '.join(roles)}); "
+                "name each as --hand ROLE=NAME_OR_DIR"
+            )
+        if request.port is not None:
+            raise ConfigError(
+                f"--port {request.port}: the plan has {len(roles)} hands ({', '.join(roles)}), "
+                "each on its own bus; give each as --port ROLE=DEVICE"
+            )
+    ports = list(request.ports.values())
+    for port in ports:
+        if ports.count(port) > 1:
+            same = [r for r, p in request.ports.items() if p == port]
+            raise ConfigError(
+                f"--port: roles {', '.join(same)} name the same port {port}; expected one "
+                "port per hand"
+            )
+
+
+def _hand_of_role(request: PlayRequest, role: str, traj: Trajectory) -> Hand:
+    """The hand named for `role`, or the bundled hand of the name its plan records."""
+    given = request.hands.get(role)
+    if given is not None:
+        return resolve_hand(given)
+    planned = traj.header.get("hand")
+    if not isinstance(planned, str) or not planned:
+        raise ConfigError(
+            f"the plan's hand of role {role!r} records no hand name; name it: --hand {role}=DIR"
+        )
+    bundled = hardware_dir() / planned
+    if os.sep in planned or "/" in planned or not (bundled / SERVO_MAP_FILE).is_file():
+        raise HandDescriptionError(
+            f"the plan's hand of role {role!r} is {planned!r}, not a bundled hand; name it: "
+            f"--hand {role}=DIR"
+        )
+    return resolve_hand(planned)
+
+
+def _prepare_set(
+    plan: MultiPlan, request: PlayRequest, source: str, echo: Callable[[str], None] | None
+) -> PreparedSet:
+    _check_roles(request, plan.roles)
+    hands = {role: _hand_of_role(request, role, traj) for role, traj in plan.hands.items()}
+    reports: dict[str, ValidationReport] = {}
+    warnings: list[str] = []
+    for role, traj in plan.hands.items():
+        report, found = _check_hand(traj, hands[role], request, f"{source} ({role} hand)")
+        reports[role] = report
+        warnings += [f"{role} hand: {w}" for w in found]
+    for w in warnings:
+        _say(echo, f"warning: {w}")
+    report = merge_reports(source, reports)
+    if not report.ok:
+        raise TrajectoryRefusedError(report)
+    parts = {
+        role: _prepared(traj, hands[role], request, reports[role], [])
+        for role, traj in plan.hands.items()
+    }
+    model = stack_models({role: p.model for role, p in parts.items()})
+    joined = [np.concatenate([getattr(p, k) for p in parts.values()], axis=1)
+              for k in ("q", "qd", "u")]
+    t = np.asarray(plan.t, dtype=float)
+    return PreparedSet(
+        HandSet(hands), model.mode, model, t, *joined, report, warnings, plan=plan, parts=parts
+    )
 
 
 def default_log_path(trajectory: Path) -> Path:
@@ -216,19 +369,34 @@ def default_log_path(trajectory: Path) -> Path:
 
 def play(
     request: PlayRequest,
-    prepared: Prepared | None = None,
+    prepared: Prepared | PreparedSet | None = None,
     echo: Callable[[str], None] | None = None,
 ) -> PlaybackResult:
     """Play a prepared plan (by default `prepare(request, echo)`) on the request's target (see
-    the module docstring)."""
+    the module docstring): one player, one cycle, for one hand or several."""
     prepared = prepared or prepare(request, echo)
     hand, mode, model = prepared.hand, prepared.mode, prepared.model
     config = request.config
-    header = {
-        "hand": hand.name,
-        "hand_folder": str(hand.folder),
-        "hand_digest": hand.description_digest,
-        "plan_hand_digest": prepared.traj.header.get("hand_digest"),
+    header: dict[str, Any] = {"hand": hand.name}
+    if isinstance(prepared, PreparedSet):
+        header["hands"] = {
+            role: {
+                "hand": p.hand.name,
+                "hand_folder": str(p.hand.folder),
+                "hand_digest": p.hand.description_digest,
+                "plan_hand_digest": p.traj.header.get("hand_digest"),
+                "port": "sim" if request.sim else request.ports.get(role),
+                "joints": [prepared.hand.slices[role].start, prepared.hand.slices[role].stop],
+            }
+            for role, p in prepared.parts.items()
+        }
+    else:
+        header.update(
+            hand_folder=str(prepared.hand.folder),
+            hand_digest=prepared.hand.description_digest,
+            plan_hand_digest=prepared.traj.header.get("hand_digest"),
+        )
+    header.update({
         "joint_names": hand.joint_names,
         "servo_ids": hand.servo_ids,
         "trajectory": str(request.trajectory),
@@ -240,10 +408,11 @@ def play(
         "target": request.target,
         "watchdog_ms": request.watchdog(),
         "packet_timeout_s": request.packet_timeout(),
-    }
+    })
     log = CycleLog(request.log or default_log_path(request.trajectory), header)
-    with deferred() as deferral, _bus(request, prepared, echo) as bus:
-        player = Player(bus, hand, model, config, log, echo=echo)
+    opener = _buses if isinstance(prepared, PreparedSet) else _bus
+    with deferred() as deferral, opener(request, prepared, echo) as bus:  # type: ignore[operator]
+        player = Player(bus, hand, model, config, log, echo=echo)  # type: ignore[arg-type]
         result = player.play(prepared.t, prepared.q, prepared.qd, prepared.u)
         deferral.context = result.status_line()
     return result
@@ -262,9 +431,10 @@ def _bus(
     hand = prepared.hand
     common = request.bus_options(request.baud, prepared.mode)
     if not request.sim:
-        if request.port is None:
+        port = request.port or next(iter(request.ports.values()), None)
+        if port is None:
             raise ConfigError("PlayRequest: expected a port, or sim=True")
-        yield SdkBus(hand, SdkBusConfig(port=request.port, **common))
+        yield SdkBus(hand, SdkBusConfig(port=port, **common))
         return
     from dexbot.mockbus.process import mock_bus_process
 
@@ -274,6 +444,42 @@ def _bus(
         note,
     ):
         yield SdkBus(hand, SdkBusConfig(port=port, notes=(note, request.sim_note()), **common))
+
+
+@contextlib.contextmanager
+def _buses(
+    request: PlayRequest, prepared: PreparedSet, echo: Callable[[str], None] | None
+) -> Iterator[MultiBus]:
+    """Every hand's bus as one `MultiBus`: each role's serial port, or with sim one mock bus
+    process per hand (each hand alone on its table)."""
+    common = request.bus_options(request.baud, prepared.mode)
+    sizes = {role: p.hand.n_joints for role, p in prepared.parts.items()}
+    if not request.sim:
+        missing = [role for role in prepared.roles if role not in request.ports]
+        if missing:
+            raise ConfigError(
+                f"the plan has hands {', '.join(prepared.roles)}, each on its own bus; no port "
+                f"for {', '.join(missing)}: give each as --port ROLE=DEVICE"
+            )
+        yield MultiBus(
+            {
+                role: SdkBus(p.hand, SdkBusConfig(port=request.ports[role], **common))
+                for role, p in prepared.parts.items()
+            },
+            sizes,
+        )
+        return
+    from dexbot.mockbus.process import mock_bus_process
+
+    with contextlib.ExitStack() as stack:
+        buses: dict[str, Bus] = {}
+        for role, p in prepared.parts.items():
+            port, note = stack.enter_context(
+                mock_bus_process(p.hand, None, request.trajectory, stop_check=raise_if_signalled)
+            )
+            notes = (f"{note} (the {role} hand)", request.sim_note())
+            buses[role] = SdkBus(p.hand, SdkBusConfig(port=port, notes=notes, **common))
+        yield MultiBus(buses, sizes)
 
 
 def raise_if_signalled() -> None:

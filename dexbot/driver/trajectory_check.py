@@ -10,6 +10,7 @@ at, so that every violation is reported; `align_to_hand` orders its columns by j
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -21,7 +22,7 @@ from dexbot.bus.base import FloatArray
 from dexbot.errors import TrajectoryError
 from dexbot.robot import Hand
 from dexbot.robot.limits import LimitArrays
-from dexbot.trajectory import Trajectory, hand_file_digests
+from dexbot.trajectory import MultiPlan, Trajectory, hand_file_digests, load_plan
 
 TOL = 1e-9
 """Tolerance of the limit comparisons [rad, rad/s, N·m, A]: values exactly at a limit pass."""
@@ -408,3 +409,31 @@ def read_trajectory(path: str | Path) -> Trajectory:
             return Trajectory.load(path, check=False)
         except TrajectoryError:
             raise first from None
+
+
+def read_plan(path: str | Path) -> MultiPlan:
+    """A `MultiPlan` (`dexbot.trajectory.load_plan`: a format_version 1 file as one hand) from
+    `path`, with values that fail the structural checks kept, as `read_trajectory`."""
+    try:
+        return load_plan(path)
+    except TrajectoryError as first:
+        try:
+            return load_plan(path, check=False)
+        except TrajectoryError:
+            raise first from None
+
+
+def merge_reports(source: str, reports: dict[str, ValidationReport]) -> ValidationReport:
+    """One report of several hands' (role → report): each violation's joint named
+    `role/joint` (a violation of no joint says its role), each warning prefixed by the role."""
+    merged = ValidationReport(source=source)
+    for role, report in reports.items():
+        for v in report.violations:
+            if v.joint is not None:
+                merged.violations.append(dataclasses.replace(v, joint=f"{role}/{v.joint}"))
+            else:
+                merged.violations.append(
+                    dataclasses.replace(v, message=f"{role} hand: {v.message}")
+                )
+        merged.warnings += [f"{role} hand: {w}" for w in report.warnings]
+    return merged
