@@ -23,7 +23,7 @@ IDS = list(range(16))
 TORQUE_ENABLE = 64
 MOCK_SETTINGS = ("--packet-timeout-ms", "1000", "--watchdog-ms", "1000")
 """For a mock bus on a busy machine (see tests/test_driver_signals.py)."""
-CONNECT_INSTRUCTIONS = 833
+CONNECT_INSTRUCTIONS = 849
 """Instructions a fresh mock bus of the LEAP Hand handles while the driver connects (ping,
 model check, configuration and its read-back): a fault at a later instruction count lands
 after torque on, whatever the machine's speed."""

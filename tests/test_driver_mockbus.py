@@ -127,6 +127,27 @@ def test_connect_pings_checks_models_and_configures(leap_hand, mock):
         bus.close()
 
 
+@pytest.mark.parametrize(("firmware", "data_1"), [(46, 224), (52, 208)])
+def test_the_layout_follows_the_servos_firmware(leap_hand, tmp_path, firmware, data_1):
+    """XC330 firmware 52 moved Indirect Data to 208: the driver reads Firmware Version(6) at
+    ping and takes that firmware's control table, so the cycle keeps the indirect layout and
+    its one fast sync read (without it, indirect addressing is refused and the cycle falls
+    back to the direct layout); a plan plays and tracks on either."""
+    with running_mock_bus(leap_hand, firmware=firmware) as mock:
+        bus = LockstepBus(leap_hand, mock)
+        info = bus.connect()
+        bus.close()
+        assert bus.firmware == [firmware] * 16
+        assert info.layout == "indirect" and info.read_method == "fast sync read"
+        assert bus.write_address == data_1 and bus.read_address == data_1 + 6
+        assert any("Firmware Version [52]" in n for n in info.notes) == (firmware == 52)
+        result, log = play(leap_hand, mock, tmp_path)
+        assert result.ok and result.comm_errors == 0, result.status_line()
+        rows = log.cycles[log.cycles["phase"] == PHASE_INDEX["play"]]
+        assert np.abs(rows["q_rad"] - rows["q_ref_rad"]).max() < 0.1
+        assert torque_enabled(mock) == [0] * 16
+
+
 def test_a_wrong_model_is_refused_by_name(leap_hand, mock):
     mock.servo(6).set("Model Number", 1200)  # an XL330-M288-T
     bus = LockstepBus(leap_hand, mock)

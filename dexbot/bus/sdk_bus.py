@@ -103,6 +103,7 @@ class SdkBus(SdkSetUp):
         self.baud = int(config.baud_rate_bps or hand.servo_map.baud_rate_bps)
         self.codec = RawCodec(hand, self.mode)
         self.guard = CommandGuard(hand.limits, self.mode)
+        self.firmware: list[int] | None = None  # read at connect (`_ping_all`)
         self.table = self._common_table()
         self.ph = PacketHandler(PROTOCOL_VERSION)
         self.port: PortHandler | None = None

@@ -72,44 +72,71 @@ def wire_time_s(
     return (write + request + reply) * BITS_PER_BYTE / baud_bps + delay
 
 
+CYCLE_REGISTERS = (
+    "Goal Position",
+    "Goal Current",
+    "Present Position",
+    "Present Current",
+    "Torque Enable",
+    "Hardware Error Status",
+)
+"""The registers one sync write / read of every servo needs at one address on all of them."""
+INDIRECT_REGISTERS = (
+    "Indirect Address Write",
+    "Indirect Data Write",
+    "Indirect Address Read",
+    "Indirect Data Read",
+)
+"""The registers of the indirect layout (where they are depends on the model and firmware)."""
+
+
 class SdkLayout(SdkPort):
     """The layout layer of `SdkBus`."""
 
-    def _common_table(self) -> ControlTable:
-        tables = [control_table(s.spec.model_number) for s in self.hand.servos]
-        names = [
-            "Goal Position",
-            "Goal Current",
-            "Present Position",
-            "Present Current",
-            "Torque Enable",
-            "Hardware Error Status",
+    def _common_table(self, firmware: list[int] | None = None) -> ControlTable:
+        """The control table every servo's cycle registers share: each servo's SDK table for
+        its model and Firmware Version(6) (`firmware`, joint order; None: the default tables,
+        before the servos have been asked). Servos whose tables place the cycle's registers
+        apart: ConfigError. Servos whose tables place the indirect registers apart (mixed
+        firmware): the direct layout, with a note (`_setup_layout`)."""
+        versions = firmware or [None] * self.n
+        tables = [
+            control_table(s.spec.model_number, fw)
+            for s, fw in zip(self.hand.servos, versions, strict=True)
         ]
         first = tables[0]
         for t in tables[1:]:
-            for name in names:
+            for name in CYCLE_REGISTERS:
                 if name in first and (name not in t or t[name] != first[name]):
                     raise ConfigError(
                         f"servo models {first.file_name} and {t.file_name} place {name!r} at "
                         "different addresses; one sync write/read needs a common layout"
                     )
+        self._indirect_apart = sorted(
+            {t.file_name for t in tables}
+            if any(
+                (name in t) != (name in first) or (name in t and t[name] != first[name])
+                for t in tables[1:]
+                for name in INDIRECT_REGISTERS
+            )
+            else set()
+        )
         return first
 
     def _setup_layout(self) -> None:
         t = self.table
         mode = self.mode
-        if self.layout == "indirect":
-            needed = (
-                "Indirect Address Write",
-                "Indirect Data Write",
-                "Indirect Address Read",
-                "Indirect Data Read",
+        if self.layout == "indirect" and self._indirect_apart:
+            self._notes.append(
+                f"the servos' control tables {self._indirect_apart} (their models and firmware "
+                "versions) place the indirect registers apart; direct layout"
             )
-            if not all(name in t for name in needed):
-                self._notes.append(
-                    f"{t.file_name} has no indirect addressing in the SDK table; direct layout"
-                )
-                self.layout = "direct"
+            self.layout = "direct"
+        if self.layout == "indirect" and not all(name in t for name in INDIRECT_REGISTERS):
+            self._notes.append(
+                f"{t.file_name} has no indirect addressing in the SDK table; direct layout"
+            )
+            self.layout = "direct"
         if self.layout == "indirect":
             writes: list[tuple[str, int]] = []
             if mode.writes_current:

@@ -172,6 +172,8 @@ class SdkPort(Bus):
     _write_cur: np.ndarray | None
     _writer: SyncWritePacket
     _reader: FastReadPacket
+    _indirect_apart: list[str]  # control tables that place the indirect registers apart
+    firmware: list[int] | None  # each servo's Firmware Version(6), read at connect
 
     @property
     def opened(self) -> bool:

@@ -33,7 +33,10 @@ class SdkSetUp(SdkCycle):
         return self._info
 
     def _ping_all(self) -> None:
+        """Ping every servo, check its model number, read its Firmware Version(6); then take
+        each servo's control table for its (model, firmware) (`_use_firmware`)."""
         problems = []
+        firmware: list[int] = []
         for servo in self.hand.servos:
             self.checkpoint("connect")
             sid = servo.servo_id
@@ -60,9 +63,28 @@ class SdkSetUp(SdkCycle):
                     f"servo ID {sid} (joint {servo.joint!r}) is model {model} ({found}); the "
                     f"servo map expects {servo.spec.name} ({servo.spec.model_number})"
                 )
+                continue
+            firmware.append(self._read_reg(sid, "Firmware Version"))
         if problems:
             err_cls = BusTimeoutError if all("did not answer" in p for p in problems) else BusError
             raise err_cls(f"{self.config.port} at {self.baud} bps: " + "; ".join(problems))
+        self._use_firmware(firmware)
+
+    def _use_firmware(self, firmware: list[int]) -> None:
+        """The layout of the control tables of the servos' firmware (e.g. X330 firmware 52 and
+        later: Indirect Data at 208, not 224), where they differ from the defaults assumed
+        before connect; said in the notes."""
+        self.firmware = firmware
+        table = self._common_table(firmware)
+        if table.file_name == self.table.file_name and not self._indirect_apart:
+            return
+        self.table = table
+        self.layout = "indirect" if self.config.indirect else "direct"
+        self._setup_layout()
+        self._notes.append(
+            f"Firmware Version {sorted(set(firmware))}: control table {table.file_name}, "
+            f"{self.layout} layout (write at {self.write_address}, read at {self.read_address})"
+        )
 
     def _configure(self) -> None:
         """Write `settings` (EEPROM only where it differs), map the indirect addresses, arm the
