@@ -8,6 +8,11 @@ servo (its D term, and the back-EMF of duty-driven modes) is a large damping on 
 which the implicitfast integrator treats implicitly, and added back explicitly so the net torque
 is the servo model's — stable where an explicit damper this stiff would diverge.
 
+Several hands in one scene (`SceneSimulation`, `dexbot.sim.scene.build_multi_scene`): one
+`HandServos` per role, each the servo half above for that hand's joints `<role>/<name>`; every
+step each bank's torques are applied before the one `mj_step`. `Simulation` is the single-hand
+case (its `servos`), stepping exactly as before.
+
 `PhysicsRunner` advances a simulation either on request (`advance`, lock-step: simulated time
 moves only when a test says so) or against the wall clock (`poll`, called by the port server's
 thread), measuring its real-time factor.
@@ -33,22 +38,23 @@ from dexbot.sim.servo_model import ServoBank
 FloatArray = NDArray[np.float64]
 
 
-class Simulation:
-    """A scene's `MjModel`/`MjData` with the hand's joints driven by a servo bank.
+class HandServos:
+    """One hand's joints in a scene, driven by its servo bank (joint order = servo order).
 
-    Args:
-        hand: the hand (joint order = servo order = bank order).
-        model: the compiled scene (`dexbot.sim.scene.build_scene(...).compile()`).
-        bank: the servo bank, one entry per hand joint.
-        initial_q: initial joint positions [rad] in the hand's joint order (default 0).
+    The servo half of a simulation: the horn state of the hand's servos from its joints, and
+    the bank's torques applied to its joints. `Simulation` holds one (the hand's joints under
+    their URDF names); `SceneSimulation` one per role (joints `<role>/<name>`,
+    `dexbot.sim.scene.build_multi_scene`). The mock bus serves one servo chain per instance.
     """
 
     def __init__(
         self,
         hand: Hand,
         model: mujoco.MjModel,
+        data: mujoco.MjData,
         bank: ServoBank,
         initial_q: FloatArray | None = None,
+        prefix: str = "",
     ) -> None:
         if bank.n != hand.n_joints:
             raise ConfigError(
@@ -57,15 +63,15 @@ class Simulation:
             )
         self.hand = hand
         self.model = model
-        self.data = mujoco.MjData(model)
+        self.data = data
         self.bank = bank
-        self.qpos_idx, self.dof_idx = hand_indices(model, hand)
+        self.prefix = prefix
+        self.qpos_idx, self.dof_idx = hand_indices(model, hand, prefix)
         units = hand.units
         self._mount = units.direction.astype(float)
         self._zero = (units.zero_raw + units.zero_offset_ticks).astype(float)
         self._tpr = units.ticks_per_rad.astype(float)
         self._mount_tpr = self._mount * self._tpr  # [ticks/rad] with the mounting's sign
-        self._dt = float(model.opt.timestep)  # [s] (fixed once compiled)
         self._base_damping = model.dof_damping[self.dof_idx].copy()
         self._derived_seen: object = None
         if initial_q is not None:
@@ -76,45 +82,23 @@ class Simulation:
                     f"{q0.shape}"
                 )
             self.data.qpos[self.qpos_idx] = q0
-        mujoco.mj_forward(model, self.data)
         self.horn_ticks = _zeros(hand.n_joints)
         self.horn_velocity = _zeros(hand.n_joints)
-        self._update_horn()
-        self.steps = 0
-        self.after_step: list[Callable[[], None]] = []
-
-    @property
-    def time(self) -> float:
-        """Simulated time [s]."""
-        return float(self.data.time)
-
-    @property
-    def timestep(self) -> float:
-        """The physics step [s]."""
-        return self._dt
 
     def _update_horn(self) -> None:
         q = self.data.qpos[self.qpos_idx]
         self.horn_ticks = self._zero + self._mount_tpr * q
         self.horn_velocity = self._mount * self.data.qvel[self.dof_idx]
 
-    def step(self, n: int = 1) -> None:
-        """Advance n physics steps."""
-        m, d, bank = self.model, self.data, self.bank
-        dt, dof, mount, hooks = self._dt, self.dof_idx, self._mount, self.after_step
-        qvel, qfrc, mj_step = d.qvel, d.qfrc_applied, mujoco.mj_step
-        for _ in range(n):
-            torque = bank.step(self.horn_ticks, self.horn_velocity, dt)
-            damping = bank.velocity_feedback()
-            if bank.derived_token is not self._derived_seen:
-                self._derived_seen = bank.derived_token
-                m.dof_damping[dof] = self._base_damping + damping
-            qfrc[dof] = mount * torque + damping * qvel[dof]
-            mj_step(m, d)
-            self._update_horn()
-            self.steps += 1
-            for hook in hooks:
-                hook()
+    def _apply(self, dt: float) -> None:
+        """The bank's torques for this step as joint forces (before `mj_step`)."""
+        bank, dof, d = self.bank, self.dof_idx, self.data
+        torque = bank.step(self.horn_ticks, self.horn_velocity, dt)
+        damping = bank.velocity_feedback()
+        if bank.derived_token is not self._derived_seen:
+            self._derived_seen = bank.derived_token
+            self.model.dof_damping[dof] = self._base_damping + damping
+        d.qfrc_applied[dof] = self._mount * torque + damping * d.qvel[dof]
 
     # -- state in the hand's joint order ---------------------------------------------------
     def joint_positions(self) -> FloatArray:
@@ -164,6 +148,114 @@ class Simulation:
         self.data.qvel[self.dof_idx] = 0.0 if qd is None else np.asarray(qd, dtype=float)
         mujoco.mj_forward(self.model, self.data)
         self._update_horn()
+
+
+class SceneSimulation:
+    """A compiled scene's `MjModel`/`MjData` with one or several hands, each driven by its
+    servo bank (`HandServos`), stepped together: every physics step each bank's torques are
+    applied, then MuJoCo steps once, then every `after_step` hook runs.
+
+    Args:
+        model: the compiled scene (`build_multi_scene(...).compile()`).
+        hands: per role, (hand, bank, initial_q or None); the joints are `<role>/<name>`.
+    """
+
+    def __init__(
+        self,
+        model: mujoco.MjModel,
+        hands: dict[str, tuple[Hand, ServoBank, FloatArray | None]],
+        *,
+        _prefixes: dict[str, str] | None = None,
+    ) -> None:
+        self.model = model
+        self.data = mujoco.MjData(model)
+        self._dt = float(model.opt.timestep)  # [s] (fixed once compiled)
+        self.hands: dict[str, HandServos] = {
+            role: HandServos(hand, model, self.data, bank, q0,
+                             prefix=(_prefixes or {}).get(role, f"{role}/"))
+            for role, (hand, bank, q0) in hands.items()
+        }
+        self._servos = tuple(self.hands.values())
+        mujoco.mj_forward(model, self.data)
+        for servos in self._servos:
+            servos._update_horn()
+        self.steps = 0
+        self.after_step: list[Callable[[], None]] = []
+
+    @property
+    def roles(self) -> tuple[str, ...]:
+        return tuple(self.hands)
+
+    @property
+    def time(self) -> float:
+        """Simulated time [s]."""
+        return float(self.data.time)
+
+    @property
+    def timestep(self) -> float:
+        """The physics step [s]."""
+        return self._dt
+
+    def step(self, n: int = 1) -> None:
+        """Advance n physics steps."""
+        m, d, dt, servos, hooks = self.model, self.data, self._dt, self._servos, self.after_step
+        mj_step = mujoco.mj_step
+        for _ in range(n):
+            for s in servos:
+                s._apply(dt)
+            mj_step(m, d)
+            for s in servos:
+                s._update_horn()
+            self.steps += 1
+            for hook in hooks:
+                hook()
+
+
+class Simulation(SceneSimulation):
+    """A scene's `MjModel`/`MjData` with the hand's joints driven by a servo bank.
+
+    Args:
+        hand: the hand (joint order = servo order = bank order).
+        model: the compiled scene (`dexbot.sim.scene.build_scene(...).compile()`).
+        bank: the servo bank, one entry per hand joint.
+        initial_q: initial joint positions [rad] in the hand's joint order (default 0).
+
+    The hand's `HandServos` is `servos`; its attributes and methods are the simulation's own
+    (`hand`, `bank`, `horn_ticks`, `joint_positions()`, `set_goal_positions()`, ...).
+    """
+
+    ROLE = "hand"
+
+    def __init__(
+        self,
+        hand: Hand,
+        model: mujoco.MjModel,
+        bank: ServoBank,
+        initial_q: FloatArray | None = None,
+    ) -> None:
+        super().__init__(model, {self.ROLE: (hand, bank, initial_q)},
+                         _prefixes={self.ROLE: ""})
+        servos = self.hands[self.ROLE]
+        self.servos = servos
+        self.hand = hand
+        self.bank = bank
+        self.qpos_idx, self.dof_idx = servos.qpos_idx, servos.dof_idx
+        self.joint_positions = servos.joint_positions
+        self.joint_velocities = servos.joint_velocities
+        self.joint_torques = servos.joint_torques
+        self.configure_servos = servos.configure_servos
+        self.set_goal_positions = servos.set_goal_positions
+        self.set_joint_positions = servos.set_joint_positions
+
+    @property
+    def horn_ticks(self) -> FloatArray:
+        """The servos' horn positions [ticks] (present, from the joints)."""
+        return self.servos.horn_ticks
+
+    @property
+    def horn_velocity(self) -> FloatArray:
+        """The servos' horn velocities [rad/s] (with the mounting's sign)."""
+        return self.servos.horn_velocity
 
 
 def _zeros(n: int) -> FloatArray:

@@ -29,11 +29,22 @@ the axis whose stiffness pushes them apart with k·(L0 − L) (L the box's exten
 Servos drive the hand through `MjData.qfrc_applied` (see `dexbot.sim.physics`);
 `motors=True` adds a motor actuator per joint (named after the joint) for callers that want to
 use `ctrl` instead.
+Several hands (`build_multi_scene`, issue 15): each `SceneHand` is the single-hand scene's hand
+(its servos' joint dynamics, friction and self-collision filter) attached under the prefix
+`<role>/` (joints, bodies, geoms, motors: `right/3`, `left/fingertip`), its root at its own base
+pose (optionally on a free joint `<role>/hand_base_free`); the hands collide with each other and
+with every object. A `SceneJoint` makes its child object a body of its parent on a hinge whose
+friction loss is the joint's friction torque (with a stiff friction constraint, so that it holds
+as Coulomb friction: see `HINGE_FRICTION_IMPEDANCE`). `MultiScene.indices(model)` gives per role
+the qpos and dof addresses, joint and actuator ids in the hand's joint order, for one servo chain
+per hand over the one physics (`dexbot.sim.physics.SceneSimulation`). `build_scene` is unchanged
+(its MJCF is identical to before).
 """
 
 from __future__ import annotations
 
 import math
+import re
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -181,6 +192,70 @@ class SceneObject:
         return (fr[0], fr[1], fr[2])
 
 
+@dataclass(frozen=True)
+class SceneJoint:
+    """A revolute joint between two scene objects (a lid on its bottle).
+
+    The child becomes a body of the parent on a hinge (no free joint of its own), placed at its
+    `SceneObject.pos`/`quat_wxyz` relative to the parent's; the hinge's `frictionloss` is the
+    friction torque, so the child turns on the parent only under a torque about the axis above
+    it. Contacts between the two are off (MuJoCo filters a parent and its child body).
+
+    Attributes:
+        name: the hinge's name in the model.
+        parent, child: object names.
+        axis: the hinge axis in the parent's frame (normalised here).
+        point_m: a point of the axis in the parent's frame [m].
+        friction_torque_Nm: the Coulomb friction torque about the axis [N·m] (≥ 0).
+    """
+
+    name: str
+    parent: str
+    child: str
+    axis: tuple[float, float, float]
+    point_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    friction_torque_Nm: float = 0.0
+
+    def __post_init__(self) -> None:
+        where = f"SceneJoint {self.name!r}"
+        axis = np.asarray(self.axis, dtype=float)
+        if axis.shape != (3,) or not np.all(np.isfinite(axis)) or np.linalg.norm(axis) < 1e-9:
+            raise ConfigError(f"{where}: axis expected 3 finite values, not all 0; found "
+                              f"{self.axis}")
+        object.__setattr__(self, "axis", tuple(float(v) for v in axis / np.linalg.norm(axis)))
+        point = np.asarray(self.point_m, dtype=float)
+        if point.shape != (3,) or not np.all(np.isfinite(point)):
+            raise ConfigError(f"{where}: point_m expected 3 finite values [m], found "
+                              f"{self.point_m}")
+        f = self.friction_torque_Nm
+        if not (math.isfinite(f) and f >= 0):
+            raise ConfigError(f"{where}: friction_torque_Nm expected >= 0, found {f}")
+        if self.parent == self.child:
+            raise ConfigError(f"{where}: parent and child are both {self.parent!r}")
+
+
+@dataclass(frozen=True)
+class SceneHand:
+    """A hand of a scene of several (`build_multi_scene`).
+
+    Attributes:
+        role: its prefix in the model: joints, bodies, geoms and actuators are `<role>/<name>`.
+        hand: the hand.
+        pos, quat_wxyz: its root link's pose in the world [m], (w, x, y, z).
+        base_free: its root on a free joint `<role>/BASE_JOINT` (a moving wrist).
+    """
+
+    role: str
+    hand: Hand
+    pos: tuple[float, float, float] = DEFAULT_HAND_POS
+    quat_wxyz: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
+    base_free: bool = False
+
+    @property
+    def prefix(self) -> str:
+        return f"{self.role}/"
+
+
 class SceneOptions(TypedDict, total=False):
     """Keyword arguments of `build_scene` besides the hand and the objects (its Args)."""
 
@@ -233,41 +308,44 @@ def _add_self_collision_filter(spec: mujoco.MjSpec) -> None:
         spec.add_exclude(bodyname1=a, bodyname2=b)
 
 
-def build_scene(
-    hand: Hand,
-    objects: Sequence[SceneObject] = (),
-    table: bool = True,
-    hand_pos: Sequence[float] = DEFAULT_HAND_POS,
-    hand_quat: Sequence[float] = (1.0, 0.0, 0.0, 0.0),
-    timestep: float = DEFAULT_TIMESTEP_S,
-    motors: bool = False,
-    table_friction: float | None = None,
-    base_free: bool = False,
-) -> mujoco.MjSpec:
-    """The scene as an `MjSpec` (call `.compile()` for the `MjModel`).
-
-    Args:
-        hand: the hand (its URDF is compiled with fixed links kept as bodies).
-        objects: objects to add.
-        table: add a table whose top face is the plane z = 0.
-        hand_pos, hand_quat: pose of the hand's root link in the world [m], (w, x, y, z).
-        timestep: physics step [s].
-        motors: add a motor actuator (gear 1, unlimited) per hand joint.
-        table_friction: the table's sliding friction with everything (priority 2); None:
-            MuJoCo's default geom friction 1, combined by the larger value.
-        base_free: the hand's root on a free joint `BASE_JOINT` with armature
-            `BASE_ARMATURE` on its six dofs (a moving wrist: the caller drives it through
-            `qfrc_applied`, `dexbot.sim.task_physics.BaseDriver`).
-    """
+def _check_timestep(timestep: float) -> None:
     if not (math.isfinite(timestep) and 0 < timestep <= 0.01):
         raise ConfigError(f"timestep: expected 0 < timestep <= 0.01 s, found {timestep}")
-    spec = hand.mj_spec()  # the URDF with the hand description's repairs (dexbot.robot.urdf)
-    spec.compiler.fusestatic = False
-    spec.modelname = f"{hand.name}_scene"
+
+
+def _set_options(spec: mujoco.MjSpec, timestep: float) -> None:
     spec.option.timestep = timestep
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
     spec.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
     spec.option.impratio = 100.0
+
+
+def _add_stage_and_table(spec: mujoco.MjSpec, table: bool, table_friction: float | None) -> None:
+    _attach_asset(spec, STAGE_ASSET)
+    if table:
+        _attach_asset(spec, TABLE_ASSET)
+        if table_friction is not None:
+            if not (math.isfinite(table_friction) and table_friction >= 0):
+                raise ConfigError(f"table_friction: expected >= 0, found {table_friction}")
+            geom = spec.geom("table")
+            geom.friction = np.array([table_friction, 0.005, 0.0001])
+            geom.priority = TABLE_PRIORITY
+
+
+def _hand_spec(
+    hand: Hand,
+    hand_pos: Sequence[float],
+    hand_quat: Sequence[float],
+    timestep: float,
+    base_free: bool,
+) -> mujoco.MjSpec:
+    """The hand's spec with its root placed, its servos' joint dynamics, Menagerie's friction
+    and the self-collision filter (see the module docstring)."""
+    _check_timestep(timestep)
+    spec = hand.mj_spec()  # the URDF with the hand description's repairs (dexbot.robot.urdf)
+    spec.compiler.fusestatic = False
+    spec.modelname = f"{hand.name}_scene"
+    _set_options(spec, timestep)
     # Materials are kept (a URDF's visuals are not imported: MuJoCo's URDF parser skips them).
     spec.compiler.discardvisual = False
     _drop_visual_geoms(spec)
@@ -301,43 +379,39 @@ def build_scene(
         geom.friction = np.array([sliding, 0.005, 0.0001])
     _add_self_collision_filter(spec)
 
-    _attach_asset(spec, STAGE_ASSET)
-    if table:
-        _attach_asset(spec, TABLE_ASSET)
-        if table_friction is not None:
-            if not (math.isfinite(table_friction) and table_friction >= 0):
-                raise ConfigError(f"table_friction: expected >= 0, found {table_friction}")
-            geom = spec.geom("table")
-            geom.friction = np.array([table_friction, 0.005, 0.0001])
-            geom.priority = TABLE_PRIORITY
-    names = {b.name for b in spec.bodies}
-    for obj in objects:
-        if obj.name in names:
-            raise ConfigError(
-                f"SceneObject name {obj.name!r} is already a body of the scene; "
-                f"bodies: {sorted(n for n in names if n)}"
-            )
-        names.add(obj.name)
-        body = spec.worldbody.add_body(
-            name=obj.name, pos=np.asarray(obj.pos, float), quat=np.asarray(obj.quat_wxyz, float)
-        )
-        if obj.free:
-            body.add_freejoint(name=f"{obj.name}_free")
-        if obj.spring is not None:
-            _add_deformable_box(body, obj, obj.spring)
-            continue
-        gtype, _, _ = _SHAPES[obj.shape]
-        size = np.zeros(3)
-        size[: len(obj.size)] = obj.size
-        body.add_geom(
-            name=obj.name,
-            type=gtype,
-            size=size,
-            mass=obj.mass_kg,
-            friction=np.array(obj.friction_triple),
-            rgba=np.asarray(obj.rgba, float),
-            priority=obj.priority,
-        )
+    return spec
+
+
+def build_scene(
+    hand: Hand,
+    objects: Sequence[SceneObject] = (),
+    table: bool = True,
+    hand_pos: Sequence[float] = DEFAULT_HAND_POS,
+    hand_quat: Sequence[float] = (1.0, 0.0, 0.0, 0.0),
+    timestep: float = DEFAULT_TIMESTEP_S,
+    motors: bool = False,
+    table_friction: float | None = None,
+    base_free: bool = False,
+) -> mujoco.MjSpec:
+    """The scene as an `MjSpec` (call `.compile()` for the `MjModel`).
+
+    Args:
+        hand: the hand (its URDF is compiled with fixed links kept as bodies).
+        objects: objects to add.
+        table: add a table whose top face is the plane z = 0.
+        hand_pos, hand_quat: pose of the hand's root link in the world [m], (w, x, y, z).
+        timestep: physics step [s].
+        motors: add a motor actuator (gear 1, unlimited) per hand joint.
+        table_friction: the table's sliding friction with everything (priority 2); None:
+            MuJoCo's default geom friction 1, combined by the larger value.
+        base_free: the hand's root on a free joint `BASE_JOINT` with armature
+            `BASE_ARMATURE` on its six dofs (a moving wrist: the caller drives it through
+            `qfrc_applied`, `dexbot.sim.task_physics.BaseDriver`).
+    """
+    spec = _hand_spec(hand, hand_pos, hand_quat, timestep, base_free)
+
+    _add_stage_and_table(spec, table, table_friction)
+    _add_objects(spec, objects)
     if motors:
         for name in hand.joint_names:
             spec.add_actuator(
@@ -347,6 +421,221 @@ def build_scene(
                 gear=np.array([1.0, 0, 0, 0, 0, 0]),
             )
     return spec
+
+
+def _add_objects(
+    spec: mujoco.MjSpec, objects: Sequence[SceneObject], joints: Sequence[SceneJoint] = ()
+) -> None:
+    """Add the objects to the world; the child of a `SceneJoint` under its parent's body on a
+    hinge instead of a free joint."""
+    by_child = {j.child: j for j in joints}
+    placed: dict[str, mujoco.MjsBody] = {}
+    pending = list(objects)
+    names = {b.name for b in spec.bodies}
+    for obj in pending:
+        if obj.name in names:
+            raise ConfigError(
+                f"SceneObject name {obj.name!r} is already a body of the scene; "
+                f"bodies: {sorted(n for n in names if n)}"
+            )
+        names.add(obj.name)
+    known = {o.name: o for o in objects}
+    for joint in joints:
+        for end in (joint.parent, joint.child):
+            if end not in known:
+                raise ConfigError(
+                    f"SceneJoint {joint.name!r}: object {end!r} is not among the scene's "
+                    f"objects {sorted(known)}"
+                )
+    while pending:  # parents before their children
+        progressed = False
+        for obj in list(pending):
+            joint = by_child.get(obj.name)
+            if joint is not None and joint.parent not in placed:
+                continue
+            pending.remove(obj)
+            progressed = True
+            if joint is None:
+                body = spec.worldbody.add_body(
+                    name=obj.name, pos=np.asarray(obj.pos, float),
+                    quat=np.asarray(obj.quat_wxyz, float)
+                )
+                if obj.free:
+                    body.add_freejoint(name=f"{obj.name}_free")
+            else:
+                body = _add_jointed_body(placed[joint.parent], known[joint.parent], obj, joint)
+            placed[obj.name] = body
+            if obj.spring is not None:
+                _add_deformable_box(body, obj, obj.spring)
+                continue
+            gtype, _, _ = _SHAPES[obj.shape]
+            size = np.zeros(3)
+            size[: len(obj.size)] = obj.size
+            body.add_geom(
+                name=obj.name,
+                type=gtype,
+                size=size,
+                mass=obj.mass_kg,
+                friction=np.array(obj.friction_triple),
+                rgba=np.asarray(obj.rgba, float),
+                priority=obj.priority,
+            )
+        if not progressed:
+            raise ConfigError(
+                f"SceneJoints form a cycle among {sorted(o.name for o in pending)}; expected a "
+                "tree of objects"
+            )
+
+
+def _add_jointed_body(
+    parent_body: mujoco.MjsBody, parent: SceneObject, obj: SceneObject, joint: SceneJoint
+) -> mujoco.MjsBody:
+    """`obj` as a child body of `parent` at their relative world pose, on `joint`'s hinge."""
+    Rp = _quat_mat(parent.quat_wxyz)
+    Rc = _quat_mat(obj.quat_wxyz)
+    rel_pos = Rp.T @ (np.asarray(obj.pos, float) - np.asarray(parent.pos, float))
+    rel_R = Rp.T @ Rc
+    rel_quat = np.zeros(4)
+    mujoco.mju_mat2Quat(rel_quat, rel_R.ravel())
+    body = parent_body.add_body(name=obj.name, pos=rel_pos, quat=rel_quat)
+    # the hinge in the child's frame (given in the parent's)
+    axis = rel_R.T @ np.asarray(joint.axis, float)
+    point = rel_R.T @ (np.asarray(joint.point_m, float) - rel_pos)
+    hinge = body.add_joint(name=joint.name, type=mujoco.mjtJoint.mjJNT_HINGE, axis=axis,
+                           pos=point)
+    hinge.frictionloss = float(joint.friction_torque_Nm)
+    # MuJoCo's friction loss is a soft constraint: below the friction torque the joint creeps
+    # at ω ≈ (1 − d)/d · τ / (I b), b = 2/(d·timeconst). Its defaults (d = 0.9–0.95, 20 ms) let a
+    # 30 g lid creep ~1 rad/s under 0.8× its friction torque; d = 0.999 and a 2 ms time
+    # constant make it Coulomb friction to within ~3 mrad/s (tests/test_sim_multi.py).
+    hinge.solref_friction = np.array([HINGE_FRICTION_TIMECONST_S, 1.0])
+    hinge.solimp_friction = np.array([HINGE_FRICTION_IMPEDANCE, HINGE_FRICTION_IMPEDANCE,
+                                      0.001, 0.5, 2.0])
+    return body
+
+
+HINGE_FRICTION_TIMECONST_S = 0.002
+"""Time constant of an object hinge's friction-loss constraint [s] (two default steps)."""
+HINGE_FRICTION_IMPEDANCE = 0.999
+"""Impedance d of an object hinge's friction-loss constraint (MuJoCo's default 0.9–0.95)."""
+
+
+def _quat_mat(quat: Sequence[float]) -> NDArray[np.float64]:
+    out = np.zeros(9)
+    mujoco.mju_quat2Mat(out, np.asarray(quat, dtype=float))
+    return out.reshape(3, 3)
+
+
+@dataclass(frozen=True)
+class RoleIndices:
+    """One hand's place in a compiled scene, each in the hand's joint (= servo) order.
+
+    Attributes:
+        qpos, dof: its joints' qpos and dof (qvel) addresses.
+        actuator: its motor actuators' ids (empty without `motors=True`).
+        joint: its joints' ids.
+    """
+
+    qpos: NDArray[np.int64]
+    dof: NDArray[np.int64]
+    actuator: NDArray[np.int64]
+    joint: NDArray[np.int64]
+
+
+@dataclass(frozen=True)
+class MultiScene:
+    """A scene of several hands (`build_multi_scene`): the spec and each role's hand."""
+
+    spec: mujoco.MjSpec
+    hands: tuple[SceneHand, ...]
+
+    @property
+    def roles(self) -> tuple[str, ...]:
+        return tuple(h.role for h in self.hands)
+
+    def compile(self) -> mujoco.MjModel:
+        return self.spec.compile()
+
+    def hand(self, role: str) -> SceneHand:
+        for h in self.hands:
+            if h.role == role:
+                return h
+        raise ConfigError(f"the scene has no hand of role {role!r}; its roles are "
+                          f"{', '.join(self.roles)}")
+
+    def indices(self, model: mujoco.MjModel) -> dict[str, RoleIndices]:
+        """Per role, its joints' addresses and actuators in `model` (this scene compiled)."""
+        return {h.role: role_indices(model, h.hand, h.prefix) for h in self.hands}
+
+
+def build_multi_scene(
+    hands: Sequence[SceneHand],
+    objects: Sequence[SceneObject] = (),
+    joints: Sequence[SceneJoint] = (),
+    table: bool = True,
+    timestep: float = DEFAULT_TIMESTEP_S,
+    motors: bool = False,
+    table_friction: float | None = None,
+) -> MultiScene:
+    """A scene of several hands, objects and joints between objects.
+
+    Each hand is its `build_scene` self (servo joint dynamics, Menagerie's friction, its own
+    self-collision filter; hands collide with each other) under the prefix `<role>/`, its root
+    at its pose; objects as in `build_scene`, the child of each `SceneJoint` on its hinge under
+    its parent. `motors`: a motor actuator `<role>/<joint>` per hand joint. The single-hand
+    `build_scene` is unchanged.
+    """
+    if not hands:
+        raise ConfigError("build_multi_scene: expected at least one hand, found none")
+    roles = [h.role for h in hands]
+    bad = [r for r in roles if not (isinstance(r, str) and _ROLE.fullmatch(r))]
+    if bad or len(set(roles)) != len(roles):
+        raise ConfigError(f"scene hand roles: expected distinct names of lower-case letters, "
+                          f"digits and '_', found {roles}")
+    _check_timestep(timestep)
+    spec = mujoco.MjSpec()
+    spec.modelname = "_".join(roles) + "_scene"
+    spec.compiler.discardvisual = False
+    _set_options(spec, timestep)
+    for sh in hands:
+        child = _hand_spec(sh.hand, sh.pos, sh.quat_wxyz, timestep, sh.base_free)
+        spec.attach(child, prefix=sh.prefix, frame=spec.worldbody.add_frame())
+    _add_stage_and_table(spec, table, table_friction)
+    names = [j.name for j in joints]
+    if len(set(names)) != len(names) or len({j.child for j in joints}) != len(joints):
+        raise ConfigError(f"SceneJoints: expected distinct names and one joint per child "
+                          f"object, found {[(j.name, j.parent, j.child) for j in joints]}")
+    _add_objects(spec, objects, joints)
+    if motors:
+        for sh in hands:
+            for name in sh.hand.joint_names:
+                spec.add_actuator(
+                    name=sh.prefix + name,
+                    target=sh.prefix + name,
+                    trntype=mujoco.mjtTrn.mjTRN_JOINT,
+                    gear=np.array([1.0, 0, 0, 0, 0, 0]),
+                )
+    return MultiScene(spec=spec, hands=tuple(hands))
+
+
+_ROLE = re.compile(r"[a-z0-9_]+")
+
+
+def role_indices(model: mujoco.MjModel, hand: Hand, prefix: str = "") -> RoleIndices:
+    """`hand`'s joints (named `prefix + joint`) in `model`: addresses and actuators, in the
+    hand's joint order; actuators are those named like the joints (motors), if any."""
+    qpos, dof = hand_indices(model, hand, prefix)
+    joint = np.array([model.joint(prefix + n).id for n in hand.joint_names], dtype=np.int64)
+    actuators = []
+    for name in hand.joint_names:
+        a = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_ACTUATOR, prefix + name)
+        if a >= 0:
+            actuators.append(a)
+    if actuators and len(actuators) != hand.n_joints:
+        raise ConfigError(f"the model has actuators for {len(actuators)} of the "
+                          f"{hand.n_joints} joints of {prefix or hand.name}")
+    return RoleIndices(qpos=qpos, dof=dof, actuator=np.array(actuators, dtype=np.int64),
+                       joint=joint)
 
 
 BASE_JOINT = "hand_base_free"
@@ -432,13 +721,17 @@ def _add_deformable_box(body: mujoco.MjsBody, obj: SceneObject, spring: SceneSpr
     child.add_geom(name=f"{obj.name}_b", pos=half[i] * e, rgba=rgba, **common)
 
 
-def hand_indices(model: mujoco.MjModel, hand: Hand) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
-    """For each joint in the hand's (servo) order: its qpos and its dof index in `model`."""
+def hand_indices(
+    model: mujoco.MjModel, hand: Hand, prefix: str = ""
+) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """For each joint in the hand's (servo) order: its qpos and its dof index in `model` (the
+    joints named `prefix + name`: `<role>/` in a scene of several hands)."""
     try:
-        ids = [model.joint(name).id for name in hand.joint_names]
+        ids = [model.joint(prefix + name).id for name in hand.joint_names]
     except KeyError as exc:
         raise ConfigError(
-            f"The model lacks a joint of hand {hand.name}: {exc}; hand joints: {hand.joint_names}"
+            f"The model lacks a joint of hand {hand.name}: {exc}; hand joints: "
+            f"{[prefix + n for n in hand.joint_names]}"
         ) from None
     return (
         np.array([model.jnt_qposadr[i] for i in ids], dtype=np.int64),
