@@ -7,12 +7,28 @@
 
 from dexbot.task.environment import ContactPhase, EnvironmentContact, ExternalWrench, Spring
 from dexbot.task.loader import load_task, resolve_task_path, task_from_dict
-from dexbot.task.model import HandSetup, ObjectSpec, PlannerSettings, Pose, Task
-from dexbot.task.motion import Keyframe, ObjectStates, ObjectTrajectory
+from dexbot.task.model import (
+    SINGLE_ROLE,
+    HandSetup,
+    ObjectJoint,
+    ObjectSpec,
+    PlannerSettings,
+    Pose,
+    Task,
+)
+from dexbot.task.motion import (
+    AngleProfile,
+    JointedTrajectory,
+    Keyframe,
+    ObjectStates,
+    ObjectTrajectory,
+)
 from dexbot.task.shapes import SHAPE_KINDS, Box, Capsule, Cylinder, Ellipsoid, Shape, Sphere
 
 __all__ = [
     "SHAPE_KINDS",
+    "SINGLE_ROLE",
+    "AngleProfile",
     "Box",
     "Capsule",
     "ContactPhase",
@@ -21,7 +37,9 @@ __all__ = [
     "EnvironmentContact",
     "ExternalWrench",
     "HandSetup",
+    "JointedTrajectory",
     "Keyframe",
+    "ObjectJoint",
     "ObjectSpec",
     "ObjectStates",
     "ObjectTrajectory",

@@ -49,6 +49,7 @@ class EnvironmentContact:
             is not touching this surface.
         tangent: optional world-frame reference for the friction pyramid's first tangent
             (default: `friction.default_tangent(normal, up=x)`).
+        object_name: the object it touches ("" in a task of one object: that object).
     """
 
     name: str
@@ -57,6 +58,7 @@ class EnvironmentContact:
     friction: float
     phases: tuple[ContactPhase, ...]
     tangent: Vec | None = None
+    object_name: str = ""
 
     def state_at(self, t: float) -> str | None:
         """"resting", "sliding", or None when the contact is not active at time t [s]."""
@@ -74,6 +76,7 @@ class ExternalWrench:
         force_N: force in the world frame [N].
         torque_Nm: pure torque in the world frame [N·m] (besides the moment of the force).
         point_m: where the force acts, in the object frame [m] (default the centre of mass).
+        object_name: the object it acts on ("" in a task of one object: that object).
     """
 
     force_N: Vec
@@ -81,6 +84,7 @@ class ExternalWrench:
     point_m: Vec
     start_s: float = 0.0
     end_s: float = math.inf
+    object_name: str = ""
 
     def active(self, t: float) -> bool:
         return self.start_s <= t < self.end_s

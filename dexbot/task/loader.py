@@ -7,8 +7,10 @@ silently. The format is documented in configs/README.md.
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import math
+import re
 from pathlib import Path
 from typing import Any
 
@@ -26,20 +28,28 @@ from dexbot.task.environment import (
     Spring,
 )
 from dexbot.task.model import (
+    JOINT_TYPES,
     WRIST_MODES,
     HandSetup,
+    ObjectJoint,
     ObjectSpec,
     PlannerSettings,
     Pose,
     Task,
     Wrist,
 )
-from dexbot.task.motion import BOUNDARIES, Keyframe, ObjectTrajectory
+from dexbot.task.motion import (
+    BOUNDARIES,
+    AngleProfile,
+    JointedTrajectory,
+    Keyframe,
+    ObjectTrajectory,
+)
 from dexbot.task.shapes import SHAPE_KINDS, Box, Capsule, Cylinder, Ellipsoid, Shape, Sphere
 
 _TOP = {
     "name", "description", "hand", "grasp", "object", "trajectory", "environment",
-    "external_wrenches", "planner",
+    "external_wrenches", "planner", "hands", "objects", "joints",
 }
 _HAND = {"name", "base_position_m", "base_orientation", "wrist"}
 _WRIST_PRESCRIBED = {"boundary", "keyframes"}
@@ -63,6 +73,10 @@ _ORIENT = {"quat_wxyz", "rpy_rad", "rpy_deg", "axis_angle", "rotvec_rad"}
 _ENV = {"name", "points_m", "normal", "friction", "phases", "tangent"}
 _PHASE = {"start_s", "end_s", "state"}
 _WRENCH = {"force_N", "torque_Nm", "point_m", "start_s", "end_s"}
+_JOINT = {"name", "type", "parent", "child", "axis", "point_m", "friction_torque_Nm",
+          "angle_keyframes"}
+_ROLE = re.compile(r"[a-z0-9_]+")
+_NAME = re.compile(r"[A-Za-z0-9_]+")
 _PLANNER = {"frame_rate_hz", "window", "contact_tolerance_m", "grip_force_limit_N",
             "max_added_contacts", "joint_torque_limits", "friction_margin",
             "min_normal_force_N", "motion_weight"}
@@ -81,6 +95,10 @@ MAX_DURATION_S = 3600.0
 MAX_FRAMES = 100_000
 """Most frames a task may have (duration × frame rate), bounded before anything is allocated."""
 MAX_FRAME_RATE_HZ = 2000.0
+MAX_HANDS = 8
+"""Most hands a task may name."""
+MAX_OBJECTS = 8
+"""Most objects (and joints) a task may name."""
 MAX_TEXT = 10_000
 """Longest name or description [characters]."""
 FRAMES = ("hand_base", "world")
@@ -344,55 +362,66 @@ def _keyframed(r: Reader, m: dict, where: str, initial: Pose, to_frame: Pose | N
     return ObjectTrajectory(keyframes, boundary)
 
 
-def _wrist(r: Reader, raw: Any, base: Pose) -> Wrist:
+def _wrist(r: Reader, raw: Any, base: Pose, where: str = "hand.wrist") -> Wrist:
     """`hand.wrist`: a prescribed (world-frame keyframes of the base) or planned base."""
-    m = r.mapping(raw, "hand.wrist", _WRIST, {"mode"})
+    m = r.mapping(raw, where, _WRIST, {"mode"})
     mode = m["mode"]
     if mode not in WRIST_MODES:
-        raise r.fail("hand.wrist.mode", f"expected one of {list(WRIST_MODES)}, found {mode!r}")
+        raise r.fail(f"{where}.mode", f"expected one of {list(WRIST_MODES)}, found {mode!r}")
     keys = _WRIST_PRESCRIBED if mode == "prescribed" else _WRIST_PLANNED
     extra = sorted(set(m) - keys - {"mode"})
     if extra:
-        raise r.fail(f"hand.wrist.{extra[0]}", f"not a key of a {mode} wrist; expected "
+        raise r.fail(f"{where}.{extra[0]}", f"not a key of a {mode} wrist; expected "
                                                f"{sorted(keys)}")
     missing = sorted(k for k in keys - {"weight", "boundary"} if k not in m)
     if missing:
-        raise r.fail(f"hand.wrist.{missing[0]}", f"a {mode} wrist expects {missing}")
+        raise r.fail(f"{where}.{missing[0]}", f"a {mode} wrist expects {missing}")
     if mode == "prescribed":
         if not m.get("keyframes"):
-            raise r.fail("hand.wrist.keyframes", "a prescribed wrist expects at least one "
+            raise r.fail(f"{where}.keyframes", "a prescribed wrist expects at least one "
                                                  "keyframe of the base's world pose")
-        traj = _keyframed(r, m, "hand.wrist", base, None,
+        traj = _keyframed(r, m, where, base, None,
                           "the base's pose (hand.base_position_m {p}, base_orientation {q})")
         return Wrist(mode="prescribed", trajectory=traj)
-    lo = r.vector(m["position_lower_m"], "hand.wrist.position_lower_m", most=MAX_SIZE_M)
-    hi = r.vector(m["position_upper_m"], "hand.wrist.position_upper_m", most=MAX_SIZE_M)
+    lo = r.vector(m["position_lower_m"], f"{where}.position_lower_m", most=MAX_SIZE_M)
+    hi = r.vector(m["position_upper_m"], f"{where}.position_upper_m", most=MAX_SIZE_M)
     if np.any(lo > 0) or np.any(hi < 0):
-        raise r.fail("hand.wrist.position_lower_m", "expected lower ≤ 0 ≤ upper per axis (offsets "
+        raise r.fail(f"{where}.position_lower_m", "expected lower ≤ 0 ≤ upper per axis (offsets "
                                                     f"from the base's pose at t = 0), found "
                                                     f"{lo.tolist()}, {hi.tolist()}")
     return Wrist(
         mode="planned",
         position_lower_m=tuple(float(v) for v in lo),  # type: ignore[arg-type]
         position_upper_m=tuple(float(v) for v in hi),  # type: ignore[arg-type]
-        max_speed_m_s=r.number(m["max_speed_m_s"], "hand.wrist.max_speed_m_s", positive=True,
+        max_speed_m_s=r.number(m["max_speed_m_s"], f"{where}.max_speed_m_s", positive=True,
                                most=10.0, unit="m/s"),
         max_acceleration_m_s2=r.number(m["max_acceleration_m_s2"],
-                                       "hand.wrist.max_acceleration_m_s2", positive=True,
+                                       f"{where}.max_acceleration_m_s2", positive=True,
                                        most=1000.0, unit="m/s²"),
-        weight=r.number(m.get("weight", 1.0), "hand.wrist.weight", nonneg=True, most=1e6),
+        weight=r.number(m.get("weight", 1.0), f"{where}.weight", nonneg=True, most=1e6),
     )
 
 
 def _inverse(pose: Pose) -> Pose:
     """The inverse of a rigid pose."""
-    R = pose.rotation
-    p = -R.T @ np.asarray(pose.position_m)
-    w, x, y, z = pose.quat_wxyz
-    return Pose((float(p[0]), float(p[1]), float(p[2])), (w, -x, -y, -z))
+    return pose.inverse()
 
 
-def _environment(r: Reader, raw: Any) -> tuple[EnvironmentContact, ...]:
+def _object_name(r: Reader, m: dict, where: str, names: list[str]) -> str:
+    """The `object:` an environment contact or wrench names: required with several objects,
+    "" (the one object) otherwise."""
+    if "object" not in m:
+        if len(names) > 1:
+            raise r.fail(where, f"with several objects name the one it acts on (object: one of "
+                                f"{names})")
+        return ""
+    name = r.string(m["object"], f"{where}.object")
+    if name not in names:
+        raise r.fail(f"{where}.object", f"no object {name!r}; the task's objects are {names}")
+    return name
+
+
+def _environment(r: Reader, raw: Any, names: list[str]) -> tuple[EnvironmentContact, ...]:
     if raw is None:
         return ()
     if not isinstance(raw, list):
@@ -400,7 +429,7 @@ def _environment(r: Reader, raw: Any) -> tuple[EnvironmentContact, ...]:
     out = []
     for i, e in enumerate(raw):
         w = f"environment[{i}]"
-        m = r.mapping(e, w, _ENV, {"points_m", "normal", "friction", "phases"})
+        m = r.mapping(e, w, _ENV | {"object"}, {"points_m", "normal", "friction", "phases"})
         points = m["points_m"]
         if not isinstance(points, list) or not points:
             raise r.fail(f"{w}.points_m", f"expected a non-empty list of 3-vectors [m], found "
@@ -436,11 +465,12 @@ def _environment(r: Reader, raw: Any) -> tuple[EnvironmentContact, ...]:
             friction=r.number(m["friction"], f"{w}.friction", nonneg=True, most=10.0),
             phases=tuple(parsed),
             tangent=r.unit_vector(m["tangent"], f"{w}.tangent") if "tangent" in m else None,
+            object_name=_object_name(r, m, w, names),
         ))
     return tuple(out)
 
 
-def _wrenches(r: Reader, raw: Any) -> tuple[ExternalWrench, ...]:
+def _wrenches(r: Reader, raw: Any, names: list[str]) -> tuple[ExternalWrench, ...]:
     if raw is None:
         return ()
     if not isinstance(raw, list):
@@ -448,7 +478,7 @@ def _wrenches(r: Reader, raw: Any) -> tuple[ExternalWrench, ...]:
     out = []
     for i, e in enumerate(raw):
         w = f"external_wrenches[{i}]"
-        m = r.mapping(e, w, _WRENCH)
+        m = r.mapping(e, w, _WRENCH | {"object"})
         if "force_N" not in m and "torque_Nm" not in m:
             raise r.fail(w, "expected force_N and/or torque_Nm")
         start = r.time(m.get("start_s", 0.0), f"{w}.start_s")
@@ -463,6 +493,7 @@ def _wrenches(r: Reader, raw: Any) -> tuple[ExternalWrench, ...]:
                              unit="m"),
             start_s=start,
             end_s=end,
+            object_name=_object_name(r, m, w, names),
         ))
     return tuple(out)
 
@@ -535,83 +566,297 @@ def resolve_task_hand(name: str, task_dir: Path | None) -> str:
     return str(beside.resolve()) if beside.is_dir() else name
 
 
-def _hand(r: Reader, raw: Any, task_dir: Path | None) -> tuple[HandSetup, list[str]]:
+def _hand(r: Reader, raw: Any, task_dir: Path | None, where: str = "hand",
+          allowed: set[str] = _HAND, required: frozenset[str] = frozenset({"name"}),
+          ) -> tuple[HandSetup, list[str]]:
     from dexbot.robot.hand import SERVO_MAP_FILE, resolve_hand_dir
     from dexbot.robot.servo_map import load_servo_map
 
-    m = r.mapping(raw, "hand", _HAND, {"name"})
-    name = resolve_task_hand(r.string(m["name"], "hand.name"), task_dir)
+    m = r.mapping(raw, where, allowed, set(required))
+    name = resolve_task_hand(r.string(m["name"], f"{where}.name"), task_dir)
     try:
         folder = resolve_hand_dir(name)
         servo_map = load_servo_map(folder / SERVO_MAP_FILE)
     except ConfigError as exc:
-        raise r.fail("hand.name", f"unknown or broken hand {m['name']!r}: {exc}") from exc
-    base = r.pose(m.get("base_position_m"), m.get("base_orientation"), "hand.base_")
-    wrist = _wrist(r, m["wrist"], base) if m.get("wrist") is not None else None
+        raise r.fail(f"{where}.name", f"unknown or broken hand {m['name']!r}: {exc}") from exc
+    base = r.pose(m.get("base_position_m"), m.get("base_orientation"), f"{where}.base_")
+    wrist = (_wrist(r, m["wrist"], base, f"{where}.wrist") if m.get("wrist") is not None
+             else None)
     return HandSetup(name, base, wrist), list(servo_map.joint_names)
+
+
+def _grasp(r: Reader, raw: Any, hand: HandSetup, joint_names: list[str], where: str = "grasp"
+           ) -> dict[str, float]:
+    grasp = r.mapping(raw, where, _GRASP, _GRASP)
+    w = f"{where}.joint_angles_rad"
+    angles = grasp["joint_angles_rad"]
+    if not isinstance(angles, dict):
+        raise r.fail(w, f"expected a mapping joint -> angle [rad], found {angles!r}")
+    angles = {str(k): v for k, v in angles.items()}
+    unknown = sorted(set(angles) - set(joint_names))
+    missing = [j for j in joint_names if j not in angles]
+    if unknown or missing:
+        raise r.fail(w, f"expected exactly the joints of {hand.name} {joint_names}; unknown "
+                        f"{unknown}, missing {missing}")
+    grasp_rad = {j: r.number(angles[j], f"{w}.{j}") for j in joint_names}
+    for j, v in grasp_rad.items():
+        if abs(v) > 2 * math.pi:
+            raise r.fail(f"{w}.{j}", f"expected radians within ±2π, found {v}; is it in "
+                                     "degrees?")
+    return grasp_rad
+
+
+def _object(r: Reader, raw: Any, where: str, allowed: set[str], required: set[str],
+            default_name: str | None) -> tuple[ObjectSpec, str | None]:
+    """An object mapping (without its trajectory) and the frame it names (None: not given)."""
+    om = r.mapping(raw, where, allowed | set().union(*_SHAPE_FIELDS.values()), required)
+    shape = _shape(r, om, where)
+    mass = r.number(om["mass_kg"], f"{where}.mass_kg", positive=True, most=MAX_MASS_KG,
+                    unit="kg")
+    inertia = (_inertia(r, om["inertia_kg_m2"], f"{where}.inertia_kg_m2")
+               if "inertia_kg_m2" in om else shape.inertia(mass))
+    frame = _frame(r, om["frame"], f"{where}.frame") if "frame" in om else None
+    pose = r.pose(om["position_m"], om.get("orientation"), f"{where}.")
+    name = r.string(r.text(om.get("name", default_name), f"{where}.name"), f"{where}.name")
+    if default_name is None and not _NAME.fullmatch(name):
+        raise r.fail(f"{where}.name", f"expected letters, digits and _ only, found {name!r}")
+    return ObjectSpec(
+        name=name,
+        shape=shape,
+        mass_kg=mass,
+        inertia_kg_m2=inertia,
+        friction=r.number(om["friction"], f"{where}.friction", nonneg=True, most=10.0),
+        pose=pose,
+        spring=_spring(r, om["spring"], f"{where}.spring") if "spring" in om else None,
+    ), frame
+
+
+def _single_layout(r: Reader, top: dict, task_dir: Path | None
+                   ) -> tuple[tuple[HandSetup, ...], tuple[ObjectSpec, ...]]:
+    """Today's layout: one `hand:`, its `grasp:`, one `object:` and its `trajectory:`."""
+    hand, joint_names = _hand(r, top["hand"], task_dir)
+    hand = dataclasses.replace(hand, grasp_rad=_grasp(r, top["grasp"], hand, joint_names))
+    obj, frame = _object(r, top["object"], "object", _OBJECT,
+                         {"shape", "mass_kg", "friction", "position_m"}, "object")
+    frame = frame or "hand_base"
+    if frame == "world":
+        obj = dataclasses.replace(obj, pose=_inverse(hand.base).compose(obj.pose))
+    trajectory = _trajectory(r, top.get("trajectory"), obj.pose, hand.base, frame)
+    return (hand,), (dataclasses.replace(obj, trajectory=trajectory),)
+
+
+def _list(r: Reader, raw: Any, where: str, most: int = MAX_HANDS) -> list:
+    if not isinstance(raw, list) or not raw:
+        raise r.fail(where, f"expected a non-empty list, found {raw!r}")
+    if len(raw) > most:
+        raise r.fail(where, f"expected at most {most} entries, found {len(raw)}")
+    return raw
+
+
+def _hands(r: Reader, top: dict, task_dir: Path | None) -> tuple[HandSetup, ...]:
+    """`hands:` (each with a unique role and its own grasp) or today's `hand:` + `grasp:`."""
+    if "hand" in top and "hands" in top:
+        raise r.fail("hands", "expected either hand: (one hand) or hands: (a list), found both")
+    if "hands" not in top:
+        if "hand" not in top or "grasp" not in top:
+            raise r.fail("top level", "missing required field(s) "
+                                      f"{sorted({'hand', 'grasp'} - set(top))} (or hands:)")
+        hand, joint_names = _hand(r, top["hand"], task_dir)
+        return (dataclasses.replace(hand, grasp_rad=_grasp(r, top["grasp"], hand,
+                                                           joint_names)),)
+    if "grasp" in top:
+        raise r.fail("grasp", "with hands: each hand carries its own grasp: (hands[i].grasp)")
+    out: list[HandSetup] = []
+    for i, raw in enumerate(_list(r, top["hands"], "hands")):
+        w = f"hands[{i}]"
+        hand, joint_names = _hand(r, raw, task_dir, w, _HAND | {"role", "grasp"},
+                                  frozenset({"name", "role", "grasp"}))
+        role = r.string(raw["role"], f"{w}.role")
+        if not _ROLE.fullmatch(role):
+            raise r.fail(f"{w}.role", f"expected lower-case letters, digits and _ (e.g. right, "
+                                      f"left), found {role!r}")
+        if role in [h.role for h in out]:
+            raise r.fail(f"{w}.role", f"duplicate role {role!r}; each hand needs its own")
+        grasp = _grasp(r, raw["grasp"], hand, joint_names, f"{w}.grasp")
+        out.append(dataclasses.replace(hand, role=role, grasp_rad=grasp))
+    return tuple(out)
+
+
+def _objects(r: Reader, top: dict, hands: tuple[HandSetup, ...]) -> tuple[ObjectSpec, ...]:
+    """`objects:` (each with its own trajectory; world frame unless `frame: hand_base` with one
+    hand) or today's `object:` + `trajectory:`; poses and trajectories are returned in the
+    task's object frame (`Task.object_frame`), joint children without a trajectory yet."""
+    if "object" in top and "objects" in top:
+        raise r.fail("objects", "expected either object: (one object) or objects: (a list), "
+                                "found both")
+    one = len(hands) == 1
+    frame_pose = hands[0].base if one else Pose()
+    default = "hand_base" if "hand" in top else "world"
+    if "objects" not in top:
+        if "object" not in top:
+            raise r.fail("top level", "missing required field(s) ['object'] (or objects:)")
+        obj, frame = _object(r, top["object"], "object", _OBJECT,
+                             {"shape", "mass_kg", "friction", "position_m"}, "object")
+        specs = [(obj, frame or default, top.get("trajectory"), "object", "trajectory")]
+    else:
+        if "trajectory" in top:
+            raise r.fail("trajectory", "with objects: each object carries its own trajectory: "
+                                       "(objects[i].trajectory)")
+        specs = []
+        for i, raw in enumerate(_list(r, top["objects"], "objects")):
+            w = f"objects[{i}]"
+            obj, frame = _object(r, raw, w, _OBJECT | {"trajectory"},
+                                 {"name", "shape", "mass_kg", "friction", "position_m"}, None)
+            if obj.name in [s[0].name for s in specs]:
+                raise r.fail(f"{w}.name", f"duplicate object name {obj.name!r}")
+            specs.append((obj, frame or "world", raw.get("trajectory"), w,
+                          f"{w}.trajectory"))
+    out = []
+    for obj, frame, traj, w, tw in specs:
+        if frame == "hand_base" and not one:
+            raise r.fail(f"{w}.frame", f"hand_base is ambiguous with {len(hands)} hands; give "
+                                       "the pose in the world frame (frame: world)")
+        world = frame == "world"
+        pose = obj.pose
+        if world and one:
+            pose = _inverse(hands[0].base).compose(pose)
+        obj = dataclasses.replace(obj, pose=pose)
+        if traj is not None or "objects" not in top:
+            m = r.mapping(traj if traj is not None else {}, tw, _TRAJ)
+            traj_world = _frame(r, m.get("frame"), f"{tw}.frame", frame) == "world"
+            to_frame = _inverse(frame_pose) if traj_world and one else None
+            if not traj_world and not one:
+                raise r.fail(f"{tw}.frame", "hand_base is ambiguous with several hands; give "
+                                            "the keyframes in the world frame")
+            obj = dataclasses.replace(obj, trajectory=_keyframed(
+                r, m, tw, pose, to_frame,
+                f"the object's initial pose ({w}.position_m {{p}}, orientation {{q}})"))
+        out.append(obj)
+    return tuple(out)
+
+
+def _joints(r: Reader, raw: Any, objects: tuple[ObjectSpec, ...]
+            ) -> tuple[tuple[ObjectJoint, ...], tuple[ObjectSpec, ...]]:
+    """`joints:` between the objects; each child's trajectory follows from its parent's and
+    the joint angle (`JointedTrajectory`). Returns the joints and the completed objects."""
+    names = [o.name for o in objects]
+    joints: list[ObjectJoint] = []
+    for i, j in enumerate(_list(r, raw, "joints", MAX_OBJECTS) if raw is not None else []):
+        w = f"joints[{i}]"
+        m = r.mapping(j, w, _JOINT, _JOINT - {"angle_keyframes", "friction_torque_Nm"})
+        name = r.string(r.text(m["name"], f"{w}.name"), f"{w}.name")
+        if name in [x.name for x in joints]:
+            raise r.fail(f"{w}.name", f"duplicate joint name {name!r}")
+        if m["type"] not in JOINT_TYPES:
+            raise r.fail(f"{w}.type", f"expected one of {list(JOINT_TYPES)}, found "
+                                      f"{m['type']!r}")
+        parent, child = (r.string(m[k], f"{w}.{k}") for k in ("parent", "child"))
+        for key, obj in (("parent", parent), ("child", child)):
+            if obj not in names:
+                raise r.fail(f"{w}.{key}", f"no object {obj!r}; the task's objects are {names}")
+        if parent == child:
+            raise r.fail(f"{w}.child", f"a joint joins two objects; found {parent!r} twice")
+        if child in [x.child for x in joints]:
+            raise r.fail(f"{w}.child", f"object {child!r} is already the child of a joint; an "
+                                       "object has at most one parent")
+        angle = _angle_keyframes(r, m.get("angle_keyframes"), f"{w}.angle_keyframes")
+        joints.append(ObjectJoint(
+            name=name, type=str(m["type"]), parent=parent, child=child,
+            axis=r.unit_vector(m["axis"], f"{w}.axis"),
+            point_m=r.vector(m["point_m"], f"{w}.point_m", most=MAX_SIZE_M, unit="m"),
+            friction_torque_Nm=r.number(m.get("friction_torque_Nm", 0.0),
+                                        f"{w}.friction_torque_Nm", nonneg=True, most=100.0,
+                                        unit="N·m"),
+            angle=angle,
+        ))
+    by_child = {x.child: x for x in joints}
+    for x in joints:  # a chain of parents must end at an object of its own motion
+        seen, obj = {x.child}, x.parent
+        while obj in by_child:
+            if obj in seen:
+                raise r.fail("joints", f"the joints form a loop through {obj!r}; expected a "
+                                       "tree of objects")
+            seen.add(obj)
+            obj = by_child[obj].parent
+    done = {o.name: o for o in objects}
+    for i, o in enumerate(objects):
+        if o.name in by_child and o.trajectory is not None:
+            raise r.fail(f"objects[{i}].trajectory", f"{o.name!r} is the child of joint "
+                         f"{by_child[o.name].name!r}: its motion follows from its parent's and "
+                         "the joint's angle_keyframes; expected no trajectory")
+        if o.name not in by_child and o.trajectory is None:  # at rest
+            done[o.name] = dataclasses.replace(o, trajectory=ObjectTrajectory(
+                [Keyframe(0.0, o.pose.position_m, o.pose.quat_wxyz)]))
+    pending = [x for x in joints]
+    while pending:
+        x = next(x for x in pending if x.parent not in [y.child for y in pending])
+        parent, child = done[x.parent], done[x.child]
+        Rp = parent.pose.rotation
+        c0 = Rp.T @ (np.asarray(child.pose.position_m) - np.asarray(parent.pose.position_m))
+        traj = JointedTrajectory(parent.trajectory, x.axis, x.point_m,
+                                 (c0, Rp.T @ child.pose.rotation), x.angle)
+        done[x.child] = dataclasses.replace(child, trajectory=traj)
+        pending.remove(x)
+    return tuple(joints), tuple(done[o.name] for o in objects)
+
+
+def _angle_keyframes(r: Reader, raw: Any, where: str) -> AngleProfile:
+    """[{time_s, angle_deg | angle_rad}] from θ = 0 at t = 0 (added when not given)."""
+    times, angles = [0.0], [0.0]
+    for i, k in enumerate(_list(r, raw, where, 1000) if raw is not None else []):
+        w = f"{where}[{i}]"
+        km = r.mapping(k, w, {"time_s", "angle_deg", "angle_rad"}, {"time_s"})
+        if ("angle_deg" in km) == ("angle_rad" in km):
+            raise r.fail(w, "expected exactly one of angle_deg, angle_rad")
+        t = r.time(km["time_s"], f"{w}.time_s")
+        a = (math.radians(r.number(km["angle_deg"], f"{w}.angle_deg", most=36000.0))
+             if "angle_deg" in km else r.number(km["angle_rad"], f"{w}.angle_rad", most=1000.0))
+        if t == 0.0:
+            if a != 0.0:
+                raise r.fail(w, f"the angle at time_s = 0 is 0 (the task's start); found {a:g}")
+            continue
+        if t <= times[-1]:
+            raise r.fail(f"{w}.time_s", f"expected strictly increasing time_s, found "
+                                        f"{times[-1]} then {t}")
+        times.append(t)
+        angles.append(a)
+    return AngleProfile(np.array(times), np.array(angles))
 
 
 def task_from_dict(raw: Any, source: str = "<task>", path: Path | None = None) -> Task:
     """Build a Task from the parsed YAML tree `raw`; `source` names it in errors. A relative
     `hand.name` path is resolved against the folder of `path` (the task file)."""
     r = Reader(source)
-    top = r.mapping(raw, "top level", _TOP, {"hand", "grasp", "object"})
-    hand, joint_names = _hand(r, top["hand"], None if path is None else Path(path).parent)
-
-    grasp = r.mapping(top["grasp"], "grasp", _GRASP, _GRASP)
-    angles = grasp["joint_angles_rad"]
-    if not isinstance(angles, dict):
-        raise r.fail("grasp.joint_angles_rad", f"expected a mapping joint -> angle [rad], found "
-                                               f"{angles!r}")
-    angles = {str(k): v for k, v in angles.items()}
-    unknown = sorted(set(angles) - set(joint_names))
-    missing = [j for j in joint_names if j not in angles]
-    if unknown or missing:
-        raise r.fail("grasp.joint_angles_rad", f"expected exactly the joints of {hand.name} "
-                                               f"{joint_names}; unknown {unknown}, missing "
-                                               f"{missing}")
-    grasp_rad = {j: r.number(angles[j], f"grasp.joint_angles_rad.{j}") for j in joint_names}
-    for j, v in grasp_rad.items():
-        if abs(v) > 2 * math.pi:
-            raise r.fail(f"grasp.joint_angles_rad.{j}", f"expected radians within ±2π, found {v};"
-                                                        " is it in degrees?")
-
-    om = r.mapping(top["object"], "object", _OBJECT | set().union(*_SHAPE_FIELDS.values()),
-                   {"shape", "mass_kg", "friction", "position_m"})
-    shape = _shape(r, om, "object")
-    mass = r.number(om["mass_kg"], "object.mass_kg", positive=True, most=MAX_MASS_KG, unit="kg")
-    inertia = (_inertia(r, om["inertia_kg_m2"], "object.inertia_kg_m2")
-               if "inertia_kg_m2" in om else shape.inertia(mass))
-    frame = _frame(r, om.get("frame"), "object.frame")
-    pose = r.pose(om["position_m"], om.get("orientation"), "object.")
-    if frame == "world":
-        pose = _inverse(hand.base).compose(pose)
-    obj = ObjectSpec(
-        name=r.string(r.text(om.get("name", "object"), "object.name"), "object.name"),
-        shape=shape,
-        mass_kg=mass,
-        inertia_kg_m2=inertia,
-        friction=r.number(om["friction"], "object.friction", nonneg=True, most=10.0),
-        pose=pose,
-        spring=_spring(r, om["spring"], "object.spring") if "spring" in om else None,
-    )
+    top = r.mapping(raw, "top level", _TOP)
+    task_dir = None if path is None else Path(path).parent
+    if "hands" not in top and "objects" not in top and "joints" not in top:
+        r.mapping(raw, "top level", _TOP, {"hand", "grasp", "object"})
+        hands, objects = _single_layout(r, top, task_dir)
+        joints: tuple[ObjectJoint, ...] = ()
+    else:
+        hands = _hands(r, top, task_dir)
+        objects = _objects(r, top, hands)
+        if "joints" in top and "objects" not in top:
+            raise r.fail("joints", "a joint joins two objects of objects:; found one object:")
+        joints, objects = _joints(r, top.get("joints"), objects)
     planner = _planner(r, top.get("planner"))
-    trajectory = _trajectory(r, top.get("trajectory"), obj.pose, hand.base, frame)
-    end = max(trajectory.end_s, hand.wrist.end_s if hand.wrist is not None else 0.0)
-    frames = (end - trajectory.start_s) * planner.frame_rate_hz
+    names = [o.name for o in objects]
+    end = max(o.trajectory.end_s for o in objects)  # type: ignore[union-attr]
+    for h in hands:
+        end = max(end, h.wrist.end_s if h.wrist is not None else 0.0)
+    frames = (end - min(o.trajectory.start_s for o in objects)) * planner.frame_rate_hz  # type: ignore[union-attr]
     if frames > MAX_FRAMES:
-        raise r.fail("trajectory.keyframes", f"{end:g} s at "
-                     f"{planner.frame_rate_hz:g} Hz is {frames:.0f} frames; expected at most "
-                     f"{MAX_FRAMES}")
+        where = "trajectory.keyframes" if "objects" not in top else "objects"
+        raise r.fail(where, f"{end:g} s at {planner.frame_rate_hz:g} Hz is {frames:.0f} frames; "
+                            f"expected at most {MAX_FRAMES}")
     name = top.get("name", path.stem if path else "task")
     return Task(
         name=r.string(r.text(name, "name"), "name"),
-        hand=hand,
-        grasp_rad=grasp_rad,
-        object=obj,
-        trajectory=trajectory,
-        environment=_environment(r, top.get("environment")),
-        external_wrenches=_wrenches(r, top.get("external_wrenches")),
+        hands=hands,
+        objects=objects,
+        joints=joints,
+        environment=_environment(r, top.get("environment"), names),
+        external_wrenches=_wrenches(r, top.get("external_wrenches"), names),
         planner=planner,
         path=path,
         description=r.text(top.get("description", ""), "description"),

@@ -207,3 +207,125 @@ class ObjectTrajectory:
         omega[inside] = np.einsum("tij,tj->ti", rot, w_body)[inside]
         alpha[inside] = np.einsum("tij,tj->ti", rot, a_body)[inside]
         return ObjectStates(t, pos, rot, vel, acc, omega, alpha)
+
+
+class AngleProfile:
+    """A joint angle θ(t) [rad] through keyframes (times strictly increasing, the first at
+    t = 0 with θ = 0): a clamped cubic spline (at rest at the first and last keyframes), held
+    constant outside. One keyframe: θ ≡ 0."""
+
+    def __init__(self, times_s: Vec, angles_rad: Vec):
+        self.times_s = np.asarray(times_s, dtype=float)
+        self.angles_rad = np.asarray(angles_rad, dtype=float)
+        if len(self.times_s) != len(self.angles_rad) or not len(self.times_s):
+            raise TaskError("joint angle keyframes: expected as many times as angles, at least one")
+        if np.any(np.diff(self.times_s) <= 0):
+            raise TaskError(f"joint angle keyframes: expected strictly increasing time_s, found "
+                            f"{self.times_s.tolist()}")
+        self._spline = (CubicSpline(self.times_s, self.angles_rad, bc_type="clamped")
+                        if len(self.times_s) > 1 else None)
+
+    @property
+    def end_s(self) -> float:
+        return float(self.times_s[-1])
+
+    def values(self, times_s: Vec) -> tuple[Vec, Vec, Vec]:
+        """(θ, θ̇, θ̈) at `times_s` [rad, rad/s, rad/s²]."""
+        t = np.atleast_1d(np.asarray(times_s, dtype=float))
+        if self._spline is None:
+            z = np.full(len(t), float(self.angles_rad[0]))
+            return z, np.zeros(len(t)), np.zeros(len(t))
+        tc = np.clip(t, self.times_s[0], self.times_s[-1])
+        inside = (t >= self.times_s[0]) & (t <= self.times_s[-1])
+        return (self._spline(tc), np.where(inside, self._spline(tc, 1), 0.0),
+                np.where(inside, self._spline(tc, 2), 0.0))
+
+
+def _cross(a: Vec, b: Vec) -> Vec:
+    return np.cross(a, b)
+
+
+class JointedTrajectory:
+    """The motion of an object hinged on another (a lid on its bottle): the parent's trajectory
+    composed with a rotation θ(t) about a revolute joint (axis `axis` through `point_m`, both
+    in the parent's body frame). States are in the parent trajectory's frame; velocities and
+    accelerations are the exact derivatives of the composition:
+
+        R_c = R_p Rot(a, θ) R_c0,   c = c_p + R_p r,   r = o + Rot(a, θ)(c0 − o),
+        ω_c = ω_p + θ̇ R_p a,       α_c = α_p + θ̈ R_p a + θ̇ ω_p × R_p a,
+        ċ = ċ_p + ω_p × R_p r + R_p ṙ,
+        c̈ = c̈_p + α_p × R_p r + ω_p × (ω_p × R_p r) + 2 ω_p × R_p ṙ + R_p r̈,
+
+    with ṙ = θ̇ a × (r − o), r̈ = θ̈ a × (r − o) + θ̇² a × (a × (r − o)) (parent body frame).
+    (c0, R_c0): the child's pose in the parent's body frame at θ = 0.
+    """
+
+    def __init__(self, parent, axis: Vec, point_m: Vec, child_in_parent: tuple[Vec, Vec],
+                 angle: AngleProfile):
+        self.parent = parent
+        self.axis = np.asarray(axis, dtype=float) / np.linalg.norm(axis)
+        self.point_m = np.asarray(point_m, dtype=float)
+        self.c0 = np.asarray(child_in_parent[0], dtype=float)
+        self.R0 = np.asarray(child_in_parent[1], dtype=float)
+        self.angle = angle
+
+    @property
+    def start_s(self) -> float:
+        return self.parent.start_s
+
+    @property
+    def end_s(self) -> float:
+        return max(self.parent.end_s, self.angle.end_s)
+
+    def states(self, times_s: Vec) -> ObjectStates:
+        p = self.parent.states(times_s)
+        th, thd, thdd = self.angle.values(p.time_s)
+        a, o = self.axis, self.point_m
+        Rrel = Rotation.from_rotvec(th[:, None] * a[None, :]).as_matrix()
+        r = o + np.einsum("tij,j->ti", Rrel, self.c0 - o)
+        d = r - o
+        ad = _cross(a[None, :], d)
+        r_dot = thd[:, None] * ad
+        r_ddot = thdd[:, None] * ad + (thd**2)[:, None] * _cross(a[None, :], ad)
+        Rp = p.rotation
+        rw = np.einsum("tij,tj->ti", Rp, r)
+        aw = np.einsum("tij,j->ti", Rp, a)
+        rdw = np.einsum("tij,tj->ti", Rp, r_dot)
+        rddw = np.einsum("tij,tj->ti", Rp, r_ddot)
+        w, al = p.angular_velocity_rad_s, p.angular_acceleration_rad_s2
+        return ObjectStates(
+            time_s=p.time_s,
+            position_m=p.position_m + rw,
+            rotation=np.einsum("tij,tjk,kl->til", Rp, Rrel, self.R0),
+            velocity_m_s=p.velocity_m_s + _cross(w, rw) + rdw,
+            acceleration_m_s2=(p.acceleration_m_s2 + _cross(al, rw) + _cross(w, _cross(w, rw))
+                               + 2 * _cross(w, rdw) + rddw),
+            angular_velocity_rad_s=w + thd[:, None] * aw,
+            angular_acceleration_rad_s2=(al + thdd[:, None] * aw
+                                         + thd[:, None] * _cross(w, aw)),
+        )
+
+    def joint_angles(self, times_s: Vec) -> Vec:
+        """θ(t) [rad]."""
+        return self.angle.values(times_s)[0]
+
+
+class FramedTrajectory:
+    """A trajectory seen from another fixed frame: `inner`'s states mapped by the constant
+    rotation R and translation t (`ObjectStates.transformed`)."""
+
+    def __init__(self, inner, R: Vec, t: Vec):
+        self.inner = inner
+        self.R = np.asarray(R, dtype=float)
+        self.t = np.asarray(t, dtype=float)
+
+    @property
+    def start_s(self) -> float:
+        return self.inner.start_s
+
+    @property
+    def end_s(self) -> float:
+        return self.inner.end_s
+
+    def states(self, times_s: Vec) -> ObjectStates:
+        return self.inner.states(times_s).transformed(self.R, self.t)
