@@ -85,6 +85,11 @@ class HandServos:
         self.horn_ticks = _zeros(hand.n_joints)
         self.horn_velocity = _zeros(hand.n_joints)
 
+    @property
+    def time(self) -> float:
+        """Simulated time of the scene [s]."""
+        return float(self.data.time)
+
     def _update_horn(self) -> None:
         q = self.data.qpos[self.qpos_idx]
         self.horn_ticks = self._zero + self._mount_tpr * q

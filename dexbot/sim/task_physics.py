@@ -38,7 +38,7 @@ from numpy.typing import NDArray
 
 from dexbot.errors import ConfigError
 from dexbot.robot import Hand
-from dexbot.sim.physics import Simulation
+from dexbot.sim.physics import SceneSimulation, Simulation
 from dexbot.sim.scene import BASE_JOINT, SceneObject, SceneOptions, SceneSpring
 from dexbot.sim.task_scene import scene_options, to_scene_object
 from dexbot.task.model import Task
@@ -137,7 +137,28 @@ class HandContacts:
     total_force_N: FloatArray  # Σ force of the hand on the object, world [N]
 
 
-class ObjectMonitor:
+class PlanClock:
+    """Plan time τ in a running simulation (`sim`), counted from the release of its objects:
+    `released`, `release(plan_t_s)`, `plan_time()`."""
+
+    sim: SceneSimulation
+    released: bool = False
+    release_time_s: float = float("nan")
+    release_plan_t_s: float = float("nan")
+
+    def release(self, plan_t_s: float) -> None:
+        """Let the objects go now, at plan time `plan_t_s` [s]."""
+        if not self.released:
+            self.released = True
+            self.release_time_s = self.sim.time
+            self.release_plan_t_s = float(plan_t_s)
+
+    def plan_time(self) -> float:
+        """The plan time τ of the present simulated instant [s] (NaN before the release)."""
+        return self.release_plan_t_s + (self.sim.time - self.release_time_s)
+
+
+class ObjectMonitor(PlanClock):
     """The task's object in a running simulation (see the module docstring)."""
 
     def __init__(self, physics: TaskPhysics, sim: Simulation) -> None:
@@ -168,7 +189,7 @@ class ObjectMonitor:
         self.object_bodies = frozenset(bodies)
         root = m.body(physics.hand.urdf.root_link).id
         self.hand_bodies = frozenset(
-            b for b in range(m.nbody) if _descends(m, b, root)
+            b for b in range(m.nbody) if descends(m, b, root)
         )
         self._pin_qpos = sim.data.qpos[self._slice_q()].copy()
         self.released = False
@@ -210,18 +231,6 @@ class ObjectMonitor:
     @functools.cached_property
     def _q_idx(self) -> NDArray[np.int64]:
         return self._slice_q()
-
-    # -- time ------------------------------------------------------------------------------
-    def release(self, plan_t_s: float) -> None:
-        """Let the object go now, at plan time `plan_t_s` [s]."""
-        if not self.released:
-            self.released = True
-            self.release_time_s = self.sim.time
-            self.release_plan_t_s = float(plan_t_s)
-
-    def plan_time(self) -> float:
-        """The plan time τ of the present simulated instant [s] (NaN before the release)."""
-        return self.release_plan_t_s + (self.sim.time - self.release_time_s)
 
     def _after_step(self) -> None:
         d = self.sim.data
@@ -326,25 +335,29 @@ class BaseDriver:
             (whose release starts plan time).
         t: the plan's frame times [s]; pos (F, 3) [m], quat (F, 4) (w, x, y, z): the base's
             world poses at them.
+        joint: the base's free joint (`<role>/hand_base_free` in a scene of several hands).
+            `physics` is not read (None will do); `monitor` needs `released` and
+            `plan_time()`.
 
     Attributes:
         max_pos_err_m, max_rot_err_rad: the largest base pose error since the release.
     """
 
-    def __init__(self, physics: TaskPhysics, sim: Simulation, monitor: ObjectMonitor,
-                 t: FloatArray, pos: FloatArray, quat: FloatArray) -> None:
+    def __init__(self, physics: TaskPhysics | None, sim: SceneSimulation,
+                 monitor: PlanClock, t: FloatArray, pos: FloatArray,
+                 quat: FloatArray, joint: str = BASE_JOINT) -> None:
         from dexbot.task.motion import Keyframe, ObjectTrajectory
 
         m = sim.model
         try:
-            joint = m.joint(BASE_JOINT)
+            base = m.joint(joint)
         except KeyError:
-            raise ConfigError(f"the scene's hand base has no free joint {BASE_JOINT!r}; build "
+            raise ConfigError(f"the scene's hand base has no free joint {joint!r}; build "
                               "it with TaskPhysics.for_task(..., moving_base=True)") from None
         self.sim = sim
         self.monitor = monitor
-        self._q = int(joint.qposadr[0])
-        self._v = int(joint.dofadr[0])
+        self._q = int(base.qposadr[0])
+        self._v = int(base.dofadr[0])
         t = np.asarray(t, dtype=float)
         keys = [Keyframe(float(t[i]), tuple(pos[i]), tuple(quat[i]))  # type: ignore[arg-type]
                 for i in range(len(t))]
@@ -404,7 +417,8 @@ def _mat_quat(R: FloatArray) -> FloatArray:
     return out
 
 
-def _descends(m: mujoco.MjModel, body: int, root: int) -> bool:
+def descends(m: mujoco.MjModel, body: int, root: int) -> bool:
+    """Body `body` is `root` or below it in the model's tree."""
     while body > 0:
         if body == root:
             return True

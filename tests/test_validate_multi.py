@@ -1,0 +1,143 @@
+"""Validation of a plan of several hands and objects (dexbot.validation.multi): a plan built
+from real single-hand pieces whose correct outcome is known (two LEAP Hands, right and left,
+holding still beside a resting box and a capped bottle), and the same with a plan that claims
+motions nothing performs, which validation must measure as errors."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from dexbot.robot import Hand
+from dexbot.task.loader import load_task
+from dexbot.trajectory import MultiPlan, ObjectTrack, Trajectory
+from dexbot.validation.multi import SharedClock, validate_multi
+from dexbot.validation.result import ValidationOptions
+
+TASK = Path(__file__).parent / "data" / "two_hands_still.yaml"
+
+
+@pytest.fixture(scope="module")
+def task():
+    return load_task(TASK)
+
+
+@pytest.fixture(scope="module")
+def hands(leap_hand) -> dict[str, Hand]:
+    return {"right": leap_hand, "left": Hand.load("leap_hand_left")}
+
+
+def still_plan(task, hands) -> MultiPlan:
+    """Every hand at its grasp with its gravity torques G(q) (its own casadi model at its base
+    pose), every object at its task pose: what a planner must output for this task."""
+    frames = range(task.n_frames)
+    t = task.frame_time_s(np.arange(task.n_frames))
+    trajs = {}
+    for role, hand in hands.items():
+        q = np.tile(task.grasp_vector(hand.joint_names, role), (len(t), 1))
+        G = np.array(hand.kinematics.gravity(task.base_matrix(0, role), q[0])).ravel()
+        trajs[role] = Trajectory.from_plan(hand, t, q, np.zeros_like(q), np.tile(G, (len(t), 1)),
+                                           header={"role": role})
+    objects = {}
+    for name in task.object_names:
+        s = task.object_states(frames, name)
+        quat = np.array([_quat(R) for R in s.rotation])
+        objects[name] = ObjectTrack(name, s.position_m, quat)
+    first = next(iter(objects.values()))
+    for traj in trajs.values():
+        traj.object_pos, traj.object_quat = first.pos, first.quat
+    header = {"task": {"name": task.name, "path": str(TASK), "yaml": TASK.read_text()}}
+    return MultiPlan(t=t, hands=trajs, objects=objects, header=header)
+
+
+def _quat(R) -> np.ndarray:
+    from scipy.spatial.transform import Rotation
+
+    x, y, z, w = Rotation.from_matrix(R).as_quat()
+    return np.array([w, x, y, z])
+
+
+OPTIONS = ValidationOptions(bus="inprocess", hold_s=0.1, ramp_min_s=0.1)
+
+
+def test_two_hands_holding_still_validate_with_nothing_moving(task, hands):
+    plan = still_plan(task, hands)
+    result = validate_multi(plan, hands, task, OPTIONS, source="still")
+    assert set(result.objects) == {"box", "bottle", "lid"} and set(result.hands) == {"right",
+                                                                                       "left"}
+    assert result.completed and result.targets_met and not result.dropped
+    for name, o in result.objects.items():
+        assert o.max_pos_err_m < 0.5e-3, name  # resting objects stay where they are
+        assert o.max_rot_err_rad < math.radians(0.5), name
+        assert not o.touched.any()  # the hands never reach them
+        assert plan.t[0] < o.t[0] <= plan.t[0] + 1.001 / OPTIONS.rate_hz  # one cycle in
+        assert o.t[-1] >= plan.t[-1] + 0.99 * OPTIONS.hold_s
+    for role, h in result.hands.items():
+        assert h.completed, role
+        assert h.max_joint_err_rad < math.radians(1.0), role  # servos hold the grasp
+        assert h.q.shape[1] == 16 and len(h.t) > 0.9 * len(result.objects["box"].t)
+    joint = result.joints["thread"]
+    assert abs(joint.angle_rad).max() < math.radians(0.5)
+    assert abs(joint.planned_rad).max() < 1e-9
+    text = "\n".join(result.lines())
+    for word in ("object box", "object lid", "hand right", "hand left", "joint thread"):
+        assert word in text
+    assert result.last_line().startswith("max_pos_err_mm=") and result.last_line().endswith(
+        "dropped=0")
+
+
+def test_a_plan_claiming_motion_nothing_performs_is_measured_as_error(task, hands):
+    """The plan says the box slides 10 mm and the lid turns 90°; nobody moves them, so the box
+    is 10 mm off at the end and the lid's angle stays 0 against a planned 90°."""
+    plan = still_plan(task, hands)
+    F = plan.n_frames
+    s = np.linspace(0.0, 1.0, F)
+    plan.objects["box"].pos = plan.objects["box"].pos + np.outer(s, [0.01, 0.0, 0.0])
+    bottle = plan.objects["bottle"].quat
+    turn = np.array([[math.cos(a / 2), 0.0, 0.0, math.sin(a / 2)] for a in s * math.pi / 2])
+    plan.objects["lid"].quat = np.array([_mul(b, r) for b, r in zip(bottle, turn, strict=True)])
+    result = validate_multi(plan, hands, task, OPTIONS, source="claims")
+    box, lid = result.objects["box"], result.objects["lid"]
+    assert box.max_pos_err_m == pytest.approx(0.01, abs=0.5e-3)
+    assert not box.dropped and not result.targets_met
+    assert lid.max_rot_err_rad == pytest.approx(math.pi / 2, abs=math.radians(1))
+    joint = result.joints["thread"]
+    assert joint.planned_rad[-1] == pytest.approx(math.pi / 2, abs=1e-6)
+    assert abs(joint.angle_rad[-1]) < math.radians(0.5)
+    assert result.objects["bottle"].max_pos_err_m < 0.5e-3
+    assert "TARGETS MISSED" in "\n".join(result.lines())
+
+
+def _mul(a, b):
+    w1, x1, y1, z1 = a
+    w2, x2, y2, z2 = b
+    return np.array([w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2, w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+                     w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2, w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2])
+
+
+def test_the_shared_clock_advances_once_every_player_has_asked():
+    import threading
+
+    steps = []
+    clock = SharedClock(steps.append, ("a", "b"))
+    a, b = clock.advance_for("a"), clock.advance_for("b")
+    done = threading.Event()
+
+    def player_a():
+        for _ in range(3):
+            a(0.002)
+        clock.leave("a")
+        done.set()
+
+    th = threading.Thread(target=player_a)
+    th.start()
+    b(0.002)
+    b(0.002)
+    b(0.002)
+    th.join(5)
+    assert done.is_set() and steps == [0.002] * 3
+    b(0.002)  # alone now: steps at once
+    assert steps == [0.002] * 4
