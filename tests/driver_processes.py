@@ -149,3 +149,27 @@ class MockBusProcess:
                 self.proc.wait(timeout=30)
         if self.proc.stdout is not None:
             self.proc.stdout.close()
+
+
+class SceneMockProcess(MockBusProcess):
+    """`dexbot mockbus --task T` of a task of several hands: one pty per hand over one scene,
+    `ports[role]`; `register` reads on the pty of `role` (default: the first)."""
+
+    def __init__(self, task: Path, roles: tuple[str, ...], *args: str):
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "dexbot.cli", "mockbus", "--task", str(task), *args],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.DEVNULL,
+            text=True,
+        )
+        assert self.proc.stdout is not None
+        lines = [self.proc.stdout.readline().strip() for _ in roles]
+        self.ports = dict(line.partition("=")[::2] for line in lines)
+        if list(self.ports) != list(roles) or not all(map(os.path.exists, self.ports.values())):
+            self.stop()
+            raise AssertionError(f"dexbot mockbus --task did not start: {lines!r}")
+        self.port = self.ports[roles[0]]
+
+    def register_of(self, role: str, ids: list[int], address: int, size: int = 1) -> list[int]:
+        self.port = self.ports[role]
+        return self.register(ids, address, size)

@@ -9,10 +9,11 @@ timeout as a safety net only."""
 from __future__ import annotations
 
 import signal
+from pathlib import Path
 
 import numpy as np
 import pytest
-from driver_processes import DexbotProcess, MockBusProcess
+from driver_processes import DexbotProcess, MockBusProcess, SceneMockProcess
 from test_driver_hands import two_hand_plan
 
 from dexbot.driver.log import PHASE_INDEX, read_log
@@ -153,3 +154,56 @@ def test_a_vanished_port_of_one_hand_switches_the_other_off(leap_hand, tmp_path)
     finally:
         right.stop()
         left.stop()
+
+
+# -- the mock bus of a task of two hands: one process, one scene, a pty per hand -------------
+TASK = Path(__file__).parent / "data" / "two_hands_still.yaml"
+
+
+@pytest.fixture(scope="module")
+def still_plan_file(tmp_path_factory, leap_hand):
+    """Two LEAP Hands (right, left) holding their grasp beside resting objects, with the task
+    recorded in the header (tests/test_validate_multi.py's plan)."""
+    from test_validate_multi import still_plan
+
+    from dexbot.robot import Hand
+    from dexbot.task.loader import load_task
+
+    hands = {"right": leap_hand, "left": Hand.load("leap_hand_left")}
+    return still_plan(load_task(TASK), hands).save(tmp_path_factory.mktemp("still") / "s.npz")
+
+
+def play_still(plan, tmp_path, *target):
+    """`dexbot play` of the still plan on `target` to a clean end: (process, its log)."""
+    log_path = tmp_path / "still.playlog"
+    proc = DexbotProcess(
+        "play", str(plan), *target, "--rate", "100", "--no-progress", "--log", str(log_path),
+        "--hold-s", "0.2", "--tracking-limit", "3", log=log_path,
+    )  # fmt: skip
+    try:
+        rc = proc.finish()
+    finally:
+        proc.kill()
+    assert rc == 0, proc.err
+    log = read_log(log_path)
+    assert log.complete and log.end["torque_off"] is True
+    return proc, log
+
+
+def test_two_hands_play_on_the_mock_bus_of_their_task(still_plan_file, tmp_path):
+    """`dexbot mockbus --task` serves both hands of one scene; `dexbot play` streams both, each
+    on its own pty, and switches both off (read back on each pty)."""
+    mock = SceneMockProcess(TASK, ("right", "left"))
+    try:
+        ports = [a for role, p in mock.ports.items() for a in ("--port", f"{role}={p}")]
+        _, log = play_still(still_plan_file, tmp_path, *ports, *MOCK_SETTINGS)
+        assert log.header["hands"]["left"]["hand"] == "leap_hand_left"
+        for role in ("right", "left"):
+            assert mock.register_of(role, IDS, TORQUE_ENABLE) == [0] * 16
+    finally:
+        mock.stop()
+
+
+def test_sim_of_two_hands_runs_the_task_scene(still_plan_file, tmp_path):
+    proc, _ = play_still(still_plan_file, tmp_path, "--sim")
+    assert any("of task two_hands_still.yaml, one scene" in line for line in proc.err), proc.err

@@ -13,6 +13,11 @@ program of one's own can be tested against a failing bus, e.g.
 (the forms: `dexbot.mockbus.faults`; each fault is announced on stderr as it is armed). After
 `close` the port is gone but the chain keeps its time: the physics runs on and a Bus Watchdog
 expires, until Ctrl-C or `--duration`.
+
+A task of several hands (`--task`, `hands:`): one pty per hand over one physics scene (every
+hand at its base pose and grasp, every object, the joints between objects), one `role=PORT`
+line per hand first on stdout (in the task's order); each hand is the one its task names;
+`--fault "ROLE: SPEC"` injects into that hand's chain.
 """
 
 from __future__ import annotations
@@ -20,13 +25,16 @@ from __future__ import annotations
 import argparse
 import gc
 import math
+import re
 import signal
 import sys
 import threading
 import time
 from pathlib import Path
 from types import FrameType
+from typing import Any
 
+from dexbot.cli.playback_options import by_role
 from dexbot.errors import ConfigError, PortError
 from dexbot.mockbus.bus import MockBus
 from dexbot.mockbus.faults import FAULT_KINDS, parse_fault
@@ -35,7 +43,13 @@ from dexbot.sim.scene import DEFAULT_HAND_POS, SceneObject, SceneOptions
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--hand", default=DEFAULT_HAND, help="hand name under hardware/ or folder")
+    parser.add_argument(
+        "--hand",
+        action="append",
+        metavar="[ROLE=]HAND",
+        help="hand name under hardware/ or folder (default leap_hand); a task of several hands: "
+        "--hand ROLE=HAND for a role whose hand is not the one the task names",
+    )
     parser.add_argument(
         "--task",
         type=Path,
@@ -121,14 +135,26 @@ def _status(bus: MockBus) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    hand = Hand.load(args.hand)
+    if not args.speed > 0:
+        raise ConfigError(f"--speed: expected > 0, found {args.speed}")
+    if args.task is not None:
+        from dexbot.task import loader
+
+        task = loader.load_task(args.task)
+        if len(task.hands) > 1:
+            return _serve(*_scene_of(args, task))
+    bare, roles = by_role("--hand", args.hand)
+    if roles:
+        raise ConfigError(
+            f"--hand {next(iter(roles))}=...: a role names a hand of a task of several hands; "
+            "expected --hand HAND"
+        )
+    hand = Hand.load(bare or DEFAULT_HAND)
     objects: list[SceneObject] = []
     scene_options: SceneOptions = {"hand_pos": DEFAULT_HAND_POS}
     initial_q: list[float] | None = None
     if args.task is not None:
         objects, scene_options, initial_q = task_scene(args.task, hand)
-    if not args.speed > 0:
-        raise ConfigError(f"--speed: expected > 0, found {args.speed}")
     faults = [parse_fault(spec) for spec in args.fault]  # bad text: one line, exit 2
     bus = MockBus(
         hand,
@@ -143,6 +169,58 @@ def run(args: argparse.Namespace) -> int:
         faults=faults,
         firmware=args.firmware,
     )
+    return _serve(args, {"": bus}, bus)
+
+
+ROLE_FAULT = re.compile(r"([a-z0-9_]+):\s*(.+)")
+"""`--fault ROLE: SPEC` of a task of several hands."""
+
+
+def _scene_of(args: argparse.Namespace, task: Any) -> tuple[argparse.Namespace, dict, Any]:
+    """The chains of a task of several hands over one scene: (args, role → MockBus, the
+    MockScene)."""
+    from dexbot.mockbus.scene import MockScene
+    from dexbot.validation.multi import MultiPhysics
+
+    if args.link is not None:
+        raise ConfigError(
+            f"--link: a task of several hands ({', '.join(task.roles)}) serves one pty per hand; "
+            "link them yourself from the role=PORT lines"
+        )
+    bare, given = by_role("--hand", args.hand)
+    unknown = [r for r in given if r not in task.roles]
+    if bare is not None or unknown:
+        raise ConfigError(
+            f"--hand {bare or unknown[0] + '=...'}: a task of several hands takes --hand "
+            f"ROLE=HAND with ROLE one of {', '.join(task.roles)}"
+        )
+    faults: dict[str, list[Any]] = {}
+    for spec in args.fault:
+        match = ROLE_FAULT.fullmatch(spec.strip())
+        if match is None or match.group(1) not in task.roles:
+            raise ConfigError(
+                f"--fault {spec!r}: a task of several hands takes '--fault ROLE: SPEC' with ROLE "
+                f"one of {', '.join(task.roles)}"
+            )
+        faults.setdefault(match.group(1), []).append(parse_fault(match.group(2)))
+    hands = {setup.role: Hand.load(given.get(setup.role, setup.name)) for setup in task.hands}
+    physics = MultiPhysics.for_task(task, hands)
+    scene = MockScene(
+        physics.scene().compile(),
+        {role: (hand, list(physics.initial_q[role])) for role, hand in hands.items()},
+        baud=args.baud,
+        wire_timing=args.wire_timing,
+        realtime=True,
+        speed=args.speed,
+        faults=faults,
+        firmware=args.firmware,
+    )
+    return args, scene.chains, scene
+
+
+def _serve(args: argparse.Namespace, chains: dict[str, MockBus], served: Any) -> int:
+    """Serve `served` (a MockBus, or a MockScene of `chains`) until a signal or --duration:
+    the port line(s) first (`PORT`, or `role=PORT` per hand), status on stderr."""
     stop = threading.Event()
 
     def _on_signal(signum: int, frame: FrameType | None) -> None:
@@ -150,42 +228,50 @@ def run(args: argparse.Namespace) -> int:
 
     previous = {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
-        with bus:
+        with served:
             # Everything built so far lives as long as the process: out of the collector's way,
             # so that a full collection (milliseconds with MuJoCo, numpy and the servo tables
             # loaded) does not stall the serving thread in the middle of a reply.
             gc.collect()
             gc.freeze()
-            print(bus.port, flush=True)
-            print(
-                f"dexbot mockbus: {hand.name}, {len(bus.servos)} servos (IDs "
-                f"{sorted(s.servo_id for s in bus.servos)}) at {bus.servos[0].baud_bps} bps, "
-                f"wire timing {'on' if args.wire_timing else 'off'}; Ctrl-C stops",
-                file=sys.stderr,
-                flush=True,
-            )
+            for role, bus in chains.items():
+                print(f"{role}={bus.port}" if role else bus.port, flush=True)
+            for role, bus in chains.items():
+                print(
+                    f"dexbot mockbus: {(role + ' hand, ') if role else ''}{bus.hand.name}, "
+                    f"{len(bus.servos)} servos (IDs {sorted(s.servo_id for s in bus.servos)}) at "
+                    f"{bus.servos[0].baud_bps} bps, wire timing "
+                    f"{'on' if args.wire_timing else 'off'}; Ctrl-C stops",
+                    file=sys.stderr,
+                    flush=True,
+                )
             t0 = last = time.monotonic()
-            announced, closed = 0, False
+            announced = dict.fromkeys(chains, 0)
+            closed: set[str] = set()
             while not stop.wait(0.1):
                 now = time.monotonic()
-                error = bus.server.error
-                if error is not None:
-                    raise PortError(f"the mock bus stopped: {error!r}") from error
-                fired = bus.faults.fired
-                for t_sim, text in fired[announced:]:
-                    print(f"dexbot mockbus: fault armed at t={t_sim:.3f} s: {text}",
-                          file=sys.stderr, flush=True)
-                announced = len(fired)
-                if bus.server.closed and not closed:
-                    closed = True
-                    print("dexbot mockbus: port closed (injected fault); the servos keep "
-                          "their time until Ctrl-C", file=sys.stderr, flush=True)
+                for role, bus in chains.items():
+                    who = f" ({role} hand)" if role else ""
+                    error = bus.server.error
+                    if error is not None:
+                        raise PortError(f"the mock bus{who} stopped: {error!r}") from error
+                    fired = bus.faults.fired
+                    for t_sim, text in fired[announced[role]:]:
+                        print(f"dexbot mockbus: fault armed{who} at t={t_sim:.3f} s: {text}",
+                              file=sys.stderr, flush=True)
+                    announced[role] = len(fired)
+                    if bus.server.closed and role not in closed:
+                        closed.add(role)
+                        print(f"dexbot mockbus: port{who} closed (injected fault); the servos "
+                              "keep their time until Ctrl-C", file=sys.stderr, flush=True)
                 if args.status_every > 0 and now - last >= args.status_every:
                     last = now
-                    _status(bus)
+                    for bus in chains.values():
+                        _status(bus)
                 if now - t0 >= args.duration:
                     break
-            _status(bus)
+            for bus in chains.values():
+                _status(bus)
     finally:
         for s, handler in previous.items():
             signal.signal(s, handler)

@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import re
 import sys
 from pathlib import Path
 
@@ -31,6 +30,7 @@ from dexbot.bus.base import Command
 from dexbot.bus.sdk_bus import SdkBus, SdkBusConfig
 from dexbot.cli.playback_options import (
     add_playback_options,
+    by_role,
     packet_timeout_s,
     playback_config,
     torque_mode,
@@ -46,7 +46,7 @@ from dexbot.driver.trajectory_check import (
     ValidationReport,
     merge_reports,
 )
-from dexbot.errors import ConfigError, DexbotError
+from dexbot.errors import DexbotError
 from dexbot.robot.stiffness import torque_ticks
 from dexbot.trajectory import Trajectory
 
@@ -102,32 +102,6 @@ def configure(parser: argparse.ArgumentParser) -> None:
     )
     add_playback_options(parser)
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
-
-
-ROLE_VALUE = re.compile(r"([a-z0-9_]+)=(.+)")
-"""A ROLE=VALUE option value (a role as the plan file names them: [a-z0-9_]+)."""
-
-
-def by_role(flag: str, values: list[str] | None) -> tuple[str | None, dict[str, str]]:
-    """(the bare value, role → value) of a repeatable ROLE=VALUE option (ConfigError on a
-    role given twice, several bare values, or bare and per-role values mixed)."""
-    bare: list[str] = []
-    roles: dict[str, str] = {}
-    for value in values or []:
-        match = ROLE_VALUE.fullmatch(value)
-        if match is None:
-            bare.append(value)
-            continue
-        role, item = match.groups()
-        if role in roles:
-            raise ConfigError(f"{flag} {role}=...: given twice ({roles[role]}, {item})")
-        roles[role] = item
-    if len(bare) > 1 or (bare and roles):
-        raise ConfigError(
-            f"{flag}: expected one {flag} VALUE for a one-hand plan, or {flag} ROLE=VALUE per "
-            f"hand; found {values}"
-        )
-    return (bare[0] if bare else None), roles
 
 
 def request_from(args: argparse.Namespace) -> PlayRequest:

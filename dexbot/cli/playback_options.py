@@ -7,8 +7,11 @@ Light on purpose (argparse only at import): the driver is imported when a config
 from __future__ import annotations
 
 import argparse
+import re
 from pathlib import Path
 from typing import Any
+
+from dexbot.errors import ConfigError
 
 MODE_NAMES = ("current-position", "position", "current")
 """--mode's choices, in the order of `dexbot.bus.base.TorqueMode`'s realisations."""
@@ -170,3 +173,29 @@ def packet_timeout_s(args: argparse.Namespace) -> float | None:
     """--packet-timeout-ms in seconds, or None."""
     ms = args.packet_timeout_ms
     return None if ms is None else ms * 1e-3
+
+
+ROLE_VALUE = re.compile(r"([a-z0-9_]+)=(.+)")
+"""A ROLE=VALUE option value (a role as the plan file names them: [a-z0-9_]+)."""
+
+
+def by_role(flag: str, values: list[str] | None) -> tuple[str | None, dict[str, str]]:
+    """(the bare value, role → value) of a repeatable ROLE=VALUE option (ConfigError on a
+    role given twice, several bare values, or bare and per-role values mixed)."""
+    bare: list[str] = []
+    roles: dict[str, str] = {}
+    for value in values or []:
+        match = ROLE_VALUE.fullmatch(value)
+        if match is None:
+            bare.append(value)
+            continue
+        role, item = match.groups()
+        if role in roles:
+            raise ConfigError(f"{flag} {role}=...: given twice ({roles[role]}, {item})")
+        roles[role] = item
+    if len(bare) > 1 or (bare and roles):
+        raise ConfigError(
+            f"{flag}: expected one {flag} VALUE for a one-hand plan, or {flag} ROLE=VALUE per "
+            f"hand; found {values}"
+        )
+    return (bare[0] if bare else None), roles

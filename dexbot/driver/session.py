@@ -450,8 +450,9 @@ def _bus(
 def _buses(
     request: PlayRequest, prepared: PreparedSet, echo: Callable[[str], None] | None
 ) -> Iterator[MultiBus]:
-    """Every hand's bus as one `MultiBus`: each role's serial port, or with sim one mock bus
-    process per hand (each hand alone on its table)."""
+    """Every hand's bus as one `MultiBus`: each role's serial port, or with sim the mock bus of
+    the plan's task (one process, one pty per hand over one scene; without a task recorded,
+    one mock bus process per hand, each alone on its table)."""
     common = request.bus_options(request.baud, prepared.mode)
     sizes = {role: p.hand.n_joints for role, p in prepared.parts.items()}
     if not request.sim:
@@ -469,16 +470,28 @@ def _buses(
             sizes,
         )
         return
-    from dexbot.mockbus.process import mock_bus_process
+    from dexbot.mockbus.process import mock_bus_process, mock_scene_process
 
+    hands = {role: p.hand for role, p in prepared.parts.items()}
+    task = _task_path(prepared.plan.header)
     with contextlib.ExitStack() as stack:
-        buses: dict[str, Bus] = {}
-        for role, p in prepared.parts.items():
-            port, note = stack.enter_context(
-                mock_bus_process(p.hand, None, request.trajectory, stop_check=raise_if_signalled)
+        if task is not None:  # one mock bus: one pty per hand over the task's one scene
+            ports, note = stack.enter_context(
+                mock_scene_process(task, hands, request.trajectory, stop_check=raise_if_signalled)
             )
-            notes = (f"{note} (the {role} hand)", request.sim_note())
-            buses[role] = SdkBus(p.hand, SdkBusConfig(port=port, notes=notes, **common))
+            first = next(iter(hands))  # said once, not once per hand
+            notes = {role: (note, request.sim_note()) if role == first else () for role in hands}
+        else:  # no task recorded: each hand alone on its table, a mock bus each
+            ports, notes = {}, {}
+            for role, hand in hands.items():
+                ports[role], note = stack.enter_context(
+                    mock_bus_process(hand, None, request.trajectory, stop_check=raise_if_signalled)
+                )
+                notes[role] = (f"{note} (the {role} hand)", request.sim_note())
+        buses: dict[str, Bus] = {
+            role: SdkBus(hand, SdkBusConfig(port=ports[role], notes=notes[role], **common))
+            for role, hand in hands.items()
+        }
         yield MultiBus(buses, sizes)
 
 

@@ -25,9 +25,11 @@ import os
 import threading
 import time
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
 
+import mujoco
 import numpy as np
 from numpy.typing import NDArray
 
@@ -40,12 +42,63 @@ from dexbot.mockbus.pty_server import PtyServer
 from dexbot.mockbus.registers import register_map
 from dexbot.mockbus.servo import EmulatedServo
 from dexbot.robot.hand import DEFAULT_HAND, Hand
-from dexbot.sim.physics import PhysicsRunner, Simulation
+from dexbot.sim.physics import PhysicsRunner, SceneSimulation, Simulation
 from dexbot.sim.scene import SceneObject, SceneOptions, build_scene
 from dexbot.sim.servo_command import MotorParams
 from dexbot.sim.servo_model import ServoBank
 
 FloatArray = NDArray[np.float64]
+
+
+class RoleView:
+    """One hand of a `SceneSimulation` as the `Simulation` its mock bus chain needs: its horns
+    and joints (`HandServos` of its role), the scene's time, steps, data and step hooks."""
+
+    def __init__(self, scene: SceneSimulation, role: str) -> None:
+        self.scene = scene
+        self.servos = scene.hands[role]
+        self.data = scene.data
+        self.after_step = scene.after_step
+        self.joint_positions = self.servos.joint_positions
+        self.joint_velocities = self.servos.joint_velocities
+        self.joint_torques = self.servos.joint_torques
+
+    @property
+    def horn_ticks(self) -> FloatArray:
+        return self.servos.horn_ticks
+
+    @property
+    def horn_velocity(self) -> FloatArray:
+        return self.servos.horn_velocity
+
+    @property
+    def steps(self) -> int:
+        return self.scene.steps
+
+    @property
+    def time(self) -> float:
+        return self.scene.time
+
+    @property
+    def timestep(self) -> float:
+        return self.scene.timestep
+
+    def step(self, n: int = 1) -> None:
+        self.scene.step(n)
+
+
+@dataclass(frozen=True)
+class ScenePart:
+    """What a `MockBus` of one hand of a scene of several shares with the others: the compiled
+    scene, its lock and physics runner; its own servo bank and view (`RoleView`).
+    steps_physics: this chain's port server steps the real-time physics (one of them does)."""
+
+    model: mujoco.MjModel
+    bank: ServoBank
+    view: RoleView
+    lock: threading.RLock
+    runner: PhysicsRunner
+    steps_physics: bool
 
 
 class MockBus:
@@ -83,6 +136,7 @@ class MockBus:
         clock: Callable[[], float] | None = None,
         faults: Sequence[ScheduledFault | str] = (),
         firmware: int | None = None,
+        part: ScenePart | None = None,
     ) -> None:
         self.hand = hand if isinstance(hand, Hand) else Hand.load(
             hand if isinstance(hand, str) else Path(hand)
@@ -90,16 +144,21 @@ class MockBus:
         self.objects = tuple(objects)
         self.realtime = realtime
         self.speed = speed
-        spec = build_scene(self.hand, self.objects, **(scene_options or {}))
-        self.model = spec.compile()
         servos = self.hand.servos
-        self.bank = ServoBank(MotorParams.from_specs([s.spec for s in servos]))
-        q0 = None if initial_q is None else np.asarray(initial_q, dtype=float)
-        self.sim = Simulation(self.hand, self.model, self.bank, q0)
+        self.part = part
+        self.sim: Simulation | RoleView
+        if part is None:
+            spec = build_scene(self.hand, self.objects, **(scene_options or {}))
+            self.model = spec.compile()
+            self.bank = ServoBank(MotorParams.from_specs([s.spec for s in servos]))
+            q0 = None if initial_q is None else np.asarray(initial_q, dtype=float)
+            self.sim = Simulation(self.hand, self.model, self.bank, q0)
+            self.lock = threading.RLock()
+        else:  # one hand of a scene of several (`dexbot.mockbus.scene.MockScene`)
+            self.model, self.bank, self.sim, self.lock = part.model, part.bank, part.view, part.lock
         if clock is None:
             clock = (lambda: time.perf_counter() * speed) if realtime else (lambda: self.sim.time)
         self.clock: Callable[[], float] = clock
-        self.lock = threading.RLock()
         self.faults = FaultInjector()
         baud_bps = int(baud if baud is not None else self.hand.servo_map.baud_rate_bps)
         self.servos: list[EmulatedServo] = []
@@ -125,10 +184,11 @@ class MockBus:
             self.schedule_fault(fault)
         self.sim.after_step.append(self._after_step)
         self._next_watchdog = np.inf
-        self.runner = PhysicsRunner(self.sim, self.lock, speed)
+        self.runner = part.runner if part is not None else PhysicsRunner(self.sim, self.lock, speed)
+        steps_physics = realtime and (part is None or part.steps_physics)
         self.server = PtyServer(
             self._handle, self.lock, self.faults, wire_timing, link,
-            physics=self.runner if realtime else None,
+            physics=self.runner if steps_physics else None,
         )
         self._started = False
         self._answer_parser = PacketParser()  # `answer`'s framing (a packet may span calls)

@@ -68,17 +68,7 @@ def mock_bus_process(
         task_file = resolve_task(task_path, trajectory_path)
         cmd += ["--task", str(task_file)]
         where = f"task {task_file.name}"
-    if wire_timing:
-        cmd.append("--wire-timing")
-    with tempfile.TemporaryFile(mode="w+") as err:
-        proc = subprocess.Popen(
-            cmd,
-            stdout=subprocess.PIPE,
-            stderr=err,
-            text=True,
-            start_new_session=True,  # Ctrl-C reaches playback, not the emulator
-            preexec_fn=_die_with_parent,
-        )
+    with _spawned(cmd, wire_timing) as (proc, err):
         try:
             port = _first_line(proc, err, stop_check)
             yield (
@@ -88,6 +78,60 @@ def mock_bus_process(
             )
         finally:
             _stop(proc)
+
+
+@contextmanager
+def mock_scene_process(
+    task_path: str | Path,
+    hands: dict[str, Hand],
+    trajectory_path: Path | None = None,
+    wire_timing: bool = True,
+    stop_check: Callable[[], None] | None = None,
+) -> Iterator[tuple[dict[str, str], str]]:
+    """Start `dexbot mockbus --task T` of a task of several hands (one pty per hand over one
+    physics scene, `hands`: role → the hand served for it); yields (role → port path, note);
+    stops it. `stop_check` as `mock_bus_process`'s."""
+    task_file = resolve_task(task_path, trajectory_path)
+    cmd = [sys.executable, "-m", "dexbot.cli", "mockbus", "--task", str(task_file)]
+    for role, hand in hands.items():
+        cmd += ["--hand", f"{role}={hand.folder}"]
+    with _spawned(cmd, wire_timing) as (proc, err):
+        try:
+            # The first line waits (select); the others follow it at once, and may already be
+            # in the pipe's read buffer, where select would not see them: read them plainly.
+            lines = [_first_line(proc, err, stop_check, labelled=True)]
+            assert proc.stdout is not None  # (_first_line checked)
+            lines += [proc.stdout.readline().strip() for _ in range(len(hands) - 1)]
+            ports = dict(line.partition("=")[::2] for line in lines)
+            if set(ports) != set(hands):
+                raise PortError(
+                    f"the mock bus served roles {sorted(ports)}; expected {sorted(hands)}"
+                )
+            yield (
+                ports,
+                f"--sim: mock bus (pid {proc.pid}) of task {task_file.name}, one scene, "
+                + ", ".join(f"{r} on {p}" for r, p in ports.items())
+                + ", wire timing "
+                + ("on" if wire_timing else "off"),
+            )
+        finally:
+            _stop(proc)
+
+
+@contextmanager
+def _spawned(cmd: list[str], wire_timing: bool) -> Iterator[tuple[subprocess.Popen[str], IO[str]]]:
+    """`dexbot mockbus` (`cmd`, with --wire-timing if asked) in a session of its own, dying with
+    this process; (the process, its stderr file). The caller stops it (`_stop`)."""
+    with tempfile.TemporaryFile(mode="w+") as err:
+        proc = subprocess.Popen(
+            [*cmd, "--wire-timing"] if wire_timing else cmd,
+            stdout=subprocess.PIPE,
+            stderr=err,
+            text=True,
+            start_new_session=True,  # Ctrl-C reaches playback, not the emulator
+            preexec_fn=_die_with_parent,
+        )
+        yield proc, err
 
 
 def _die_with_parent() -> None:
@@ -101,8 +145,13 @@ def _die_with_parent() -> None:
 
 
 def _first_line(
-    proc: subprocess.Popen[str], err: IO[str], stop_check: Callable[[], None] | None = None
+    proc: subprocess.Popen[str],
+    err: IO[str],
+    stop_check: Callable[[], None] | None = None,
+    labelled: bool = False,
 ) -> str:
+    """The next line of the mock bus's stdout: a port path (`labelled`: `role=PATH`) that
+    exists; PortError with its last stderr line if it ends or says something else."""
     if proc.stdout is None:
         raise PortError("the mock bus process has no stdout pipe")
     deadline = time.monotonic() + START_TIMEOUT_S
@@ -112,7 +161,7 @@ def _first_line(
         ready, _, _ = select.select([proc.stdout], [], [], 0.2)
         if ready:
             line = proc.stdout.readline().strip()
-            if line and os.path.exists(line):
+            if line and os.path.exists(line.partition("=")[2] if labelled else line):
                 return line
             break
         if proc.poll() is not None:
