@@ -36,9 +36,9 @@ def hand_plan(hand, sign=1.0, F=21, duration=0.4):
     return Trajectory.from_plan(hand, t, q, qd, np.full_like(q, 0.02))
 
 
-def two_hand_plan(hand, path, spoil_left=None):
+def two_hand_plan(hand, path, spoil_left=None, duration=0.4):
     """The bundled leap_hand twice, as a right and a left hand moving in opposite directions."""
-    right, left = hand_plan(hand, 1.0), hand_plan(hand, -1.0)
+    right, left = hand_plan(hand, 1.0, duration=duration), hand_plan(hand, -1.0, duration=duration)
     if spoil_left is not None:
         left.q[spoil_left[0], spoil_left[1]] = 3.5  # outside every joint's range
     box = ObjectTrack("box", right.object_pos, right.object_quat)
@@ -174,3 +174,29 @@ def test_a_one_hand_plan_keeps_the_bare_port_and_refuses_a_role_it_has_not(
     path = hand_plan(leap_hand).save(tmp_path / "one.npz")
     assert main(["play", str(path), "--port", "left=/dev/x", "--no-progress"]) == 2
     assert "no hand of role 'left'; its roles are hand" in capsys.readouterr().err
+
+
+def test_a_cycle_asks_every_hand_before_it_waits_for_any(leap_hand):
+    """MultiBus.read sends every bus's read request first (each hand on its own adapter: the
+    replies come in at once), then takes the replies in role order."""
+    calls = []
+
+    class Recording(FakeBus):
+        def __init__(self, role):
+            super().__init__(leap_hand, MODE)
+            self.role = role
+
+        def request_read(self):
+            calls.append(("request", self.role))
+            return True
+
+        def read(self):
+            calls.append(("read", self.role))
+            return super().read()
+
+    bus = MultiBus({r: Recording(r) for r in ROLES}, {r: leap_hand.n_joints for r in ROLES})
+    bus.connect()
+    fb = bus.read()
+    assert calls == [("request", "right"), ("request", "left"), ("read", "right"),
+                     ("read", "left")]
+    assert fb.position_rad.shape == (2 * leap_hand.n_joints,)

@@ -116,7 +116,8 @@ def test_a_fault_on_one_hand_ends_both_hands_safe(leap_hand, tmp_path, faulty):
 def test_a_signal_ends_both_hands_safe(leap_hand, tmp_path, two_mocks):
     """SIGTERM in the play phase: both hands ramp to rest and hold, then torque off on both."""
     right, left = two_mocks
-    plan = two_hand_plan(leap_hand, tmp_path / "two.npz")
+    # 3 s of play at 100 Hz: the signal lands in it however slow the machine is
+    plan = two_hand_plan(leap_hand, tmp_path / "two.npz", duration=3.0)
     log_path = tmp_path / "two.playlog"
     proc = DexbotProcess(*play_args(plan, log_path, right, left), log=log_path)
     try:
@@ -131,7 +132,7 @@ def test_a_signal_ends_both_hands_safe(leap_hand, tmp_path, two_mocks):
     assert last.startswith("dexbot: interrupted") and "SIGTERM" in last, proc.err
     log = read_log(log_path)
     assert log.complete and log.end["torque_off"] is True
-    assert "ramped to the rest pose" in log.end["message"]
+    assert "ramped to the rest pose" in log.end["message"], log.end["message"]
     ramp_out = log.cycles[log.cycles["phase"] == PHASE_INDEX["ramp_out"]]
     assert len(ramp_out) > 0 and np.all(np.isfinite(ramp_out["q_cmd_rad"]))
     both_off(right, left)

@@ -17,6 +17,7 @@ and then the first failure is raised, its message naming the role, with its clas
 
 from __future__ import annotations
 
+import contextlib
 from collections.abc import Callable, Mapping
 from typing import TypeVar
 
@@ -111,8 +112,9 @@ class MultiBus(Bus):
             read_method=joined("read_method"),
             layout=joined("layout"),
             latency=joined("latency"),
-            # The buses are stepped one after the other in the cycle: their line times add up.
-            wire_time_s=sum(i.wire_time_s for i in infos.values()),
+            # Each hand on its own adapter: the read requests go out together and the replies
+            # come in at once; the writes (and the host's share) still follow one another.
+            wire_time_s=max(i.wire_time_s for i in infos.values()),
             notes=tuple(f"{role} hand: {n}" for role, i in infos.items() for n in i.notes),
             watchdog_s=min(watchdogs) if watchdogs else None,
         )
@@ -129,6 +131,14 @@ class MultiBus(Bus):
         return self.info
 
     def read(self) -> Feedback:
+        """Every hand's read: first every bus that can sends its request (`request_read`, the
+        fast sync read of `SdkBus`), so that the adapters carry the replies at once, then each
+        reply is taken in role order; the cycle waits for the slowest hand, not their sum."""
+        for bus in self.buses.values():
+            request = getattr(bus, "request_read", None)
+            if request is not None:
+                with contextlib.suppress(BusError, DexbotError):
+                    request()  # a failure: its read below asks again, and raises what it meets
         parts = self._each(lambda role, bus: bus.read())
         expired = [
             p.watchdog_expired if p.watchdog_expired is not None

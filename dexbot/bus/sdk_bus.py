@@ -110,6 +110,7 @@ class SdkBus(SdkSetUp):
         self.layout = "indirect" if config.indirect else "direct"
         self.fast = config.fast_read
         self._fast_failures = 0
+        self._requested = False  # a fast read's request is out, its reply not yet taken
         self._opened_read = False  # a cycle's read has worked once (connect is done with it)
         self._notes: list[str] = list(config.notes)
         self._latency = "not set"

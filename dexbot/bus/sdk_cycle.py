@@ -107,14 +107,33 @@ class SdkCycle(SdkRegisters):
         self._info = self._make_info()
         return fields
 
-    def _fast_read(self) -> dict[str, np.ndarray]:
-        """One FAST SYNC READ: the prepared request, the reply read into its buffer and checked
-        there (`dexbot.bus.sdk_packets.FastReadPacket`); its blocks' fields (views)."""
+    def request_read(self) -> bool:
+        """Send the next read's FAST SYNC READ request now; the next `read()` takes its reply
+        instead of asking again. So that several hands' buses, each on its own adapter, answer
+        at once (`dexbot.bus.multi_bus.MultiBus.read`). False (nothing sent) off the fast path."""
+        if not self.fast:
+            return False
         port = self._port()
-        reader = self._reader
+        self._requested = False
         try:
             port.ser.reset_input_buffer()  # what the SDK's txPacket does before each packet
-            write_all(port.ser.fileno(), reader.request, self._write_timeout_s)
+            write_all(port.ser.fileno(), self._reader.request, self._write_timeout_s)
+        except _PORT_ERRORS as exc:
+            raise PortError(f"fast sync read: port {self.config.port} failed: {exc!r}") from exc
+        self._requested = True
+        return True
+
+    def _fast_read(self) -> dict[str, np.ndarray]:
+        """One FAST SYNC READ: the prepared request (unless `request_read` sent it), the reply
+        read into its buffer and checked there (`dexbot.bus.sdk_packets.FastReadPacket`); its
+        blocks' fields (views)."""
+        port = self._port()
+        reader = self._reader
+        requested, self._requested = self._requested, False
+        try:
+            if not requested:
+                port.ser.reset_input_buffer()  # what the SDK's txPacket does before each packet
+                write_all(port.ser.fileno(), reader.request, self._write_timeout_s)
             ok = reader.receive(port.ser.fileno(), self._read_timeout_ms() * 1e-3)
         except _PORT_ERRORS as exc:
             raise PortError(f"fast sync read: port {self.config.port} failed: {exc!r}") from exc

@@ -172,6 +172,7 @@ class SdkPort(Bus):
     _write_cur: np.ndarray | None
     _writer: SyncWritePacket
     _reader: FastReadPacket
+    _requested: bool
     _indirect_apart: list[str]  # control tables that place the indirect registers apart
     firmware: list[int] | None  # each servo's Firmware Version(6), read at connect
 
