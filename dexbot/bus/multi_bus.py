@@ -112,9 +112,8 @@ class MultiBus(Bus):
             read_method=joined("read_method"),
             layout=joined("layout"),
             latency=joined("latency"),
-            # Each hand on its own adapter: the read requests go out together and the replies
-            # come in at once; the writes (and the host's share) still follow one another.
-            wire_time_s=max(i.wire_time_s for i in infos.values()),
+            # An upper bound: the writes follow one another, the replies overlap (`read`).
+            wire_time_s=sum(i.wire_time_s for i in infos.values()),
             notes=tuple(f"{role} hand: {n}" for role, i in infos.items() for n in i.notes),
             watchdog_s=min(watchdogs) if watchdogs else None,
         )
