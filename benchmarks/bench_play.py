@@ -28,6 +28,14 @@ play_rate_hz=<achieved rate>.
 
     .venv/bin/python benchmarks/bench_play.py [--rate HZ] [--seconds S]
     .venv/bin/python benchmarks/bench_play.py --side-by-side [--rounds N] [--loop-seconds S]
+    .venv/bin/python benchmarks/bench_play.py --two-hands [--rate HZ] [--seconds S]
+
+`--two-hands` (issue 15): two `dexbot mockbus --wire-timing` processes (one pty per hand, as a
+rig has one adapter per hand) and `dexbot play` of a plan of two LEAP Hands (the synthetic
+sweep under the roles right and left, format_version 2) with `--port right=... --port
+left=...`, as a user runs it: the probed and achieved rate of the one cycle that reads and
+writes both hands, its p99 period against nominal, the communication errors and the wire
+time (the writes in turn, the replies overlapped). Last line: two_hand_play_rate_hz=<rate>.
 """
 
 from __future__ import annotations
@@ -76,9 +84,15 @@ def main() -> None:
     ap.add_argument("--rounds", type=int, default=2, help="rounds of each (side by side)")
     ap.add_argument("--loop-seconds", type=float, default=4.0, help="plain loop per round [s]")
     ap.add_argument("--plan", type=Path, help="plan to play (default: drag_box_light, planned)")
+    ap.add_argument(
+        "--two-hands", action="store_true", help="dexbot play of two hands, each on its own mock"
+    )
     args = ap.parse_args()
     if args.side_by_side:
         side_by_side(args)
+        return
+    if args.two_hands:
+        two_hands(args)
         return
     hand = Hand.load("leap_hand")
     arrays = synthetic_plan(hand, args.seconds)
@@ -153,6 +167,61 @@ def main() -> None:
         f"(ideal 0.85 / 2 ms = 425 Hz, floored to 10 Hz: 420 Hz)"
     )
     print(f"play_rate_hz={achieved:.1f}")
+
+
+def two_hands(args: argparse.Namespace) -> None:
+    from dexbot.trajectory import MultiPlan, ObjectTrack, Trajectory
+
+    hand = Hand.load("leap_hand")
+    t, q, qd, u = synthetic_plan(hand, args.seconds)
+    right = Trajectory.from_plan(hand, t, q, qd, u)
+    left = Trajectory.from_plan(hand, t, q, qd, u)  # the same sweep on the other hand
+    box = ObjectTrack("box", right.object_pos, right.object_quat)
+    print(f"machine: {os.cpu_count()} cores, load average {os.getloadavg()[0]:.2f} at start")
+    with tempfile.TemporaryDirectory() as tmp:
+        plan = MultiPlan(t=t, hands={"right": right, "left": left}, objects={"box": box})
+        plan_path = plan.save(Path(tmp) / "two.npz")
+        mocks = [
+            subprocess.Popen([*DEXBOT, "mockbus", "--wire-timing"], stdout=subprocess.PIPE,
+                             stderr=subprocess.DEVNULL, text=True)
+            for _ in range(2)
+        ]
+        try:
+            ports = [m.stdout.readline().strip() if m.stdout else "" for m in mocks]
+            log = Path(tmp) / "two.playlog"
+            cmd = [*DEXBOT, "play", str(plan_path), "--port", f"right={ports[0]}", "--port",
+                   f"left={ports[1]}", "--no-progress", "--log", str(log), "--watchdog-ms",
+                   "1000", "--packet-timeout-ms", "250"]
+            if args.rate is not None:
+                cmd += ["--rate", str(args.rate)]
+            proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+        finally:
+            for m in mocks:
+                m.terminate()
+                m.wait(timeout=30)
+        run = read_log(log)
+    play = run.cycles[run.cycles["phase"] == PHASE_INDEX["play"]]
+    stream = next((e for e in run.events if e.get("kind") == "stream"), {})
+    rate_event = next((e for e in run.events if e.get("kind") == "rate"), None)
+    nominal = 1.0 / float(stream.get("rate_hz", float("nan")))
+    achieved = (len(play) - 1) / float(play["t_s"][-1] - play["t_s"][0])
+    st = period_stats(play["period_s"][1:])
+    stats = (run.end or {}).get("stats", {})
+    one = SdkBus(hand, SdkBusConfig(port="(two hands)")).wire_time()
+    write = (14 + 16 * (1 + 6)) * 10 / 4e6
+    print(rate_event["message"] if rate_event else "(rate given)")
+    print(
+        f"wire: {one * 1e3:.3f} ms per hand; both in one cycle {2 * one * 1e3:.3f} ms in turn, "
+        f"{(one + write) * 1e3:.3f} ms with the replies overlapped → wire limit "
+        f"{1 / (one + write):.0f} Hz"
+    )
+    print(
+        f"stream rate {1 / nominal:.0f} Hz, achieved {achieved:.1f} Hz over {len(play)} cycles; "
+        f"period p99 {st['p99'] * 1e3:.3f} ms ({abs(st['p99'] - nominal) / nominal * 100:.1f} % "
+        f"from nominal); deadline misses {stats.get('deadline_misses')}, communication errors "
+        f"{stats.get('cycles_without_readback')}; exit {proc.returncode}"
+    )
+    print(f"two_hand_play_rate_hz={achieved:.1f}")
 
 
 def fake_probe(hand: Hand, arrays: tuple[np.ndarray, ...]) -> float:
