@@ -416,10 +416,14 @@ def test_a_killed_driver_loses_at_most_the_last_cycle(leap_hand, tmp_path):
             "--log",
             str(log),
             # The mock bus shares this (possibly very busy) test process: generous timeouts,
-            # and a tracking limit for a simulated hand lagging the wall clock; this test is
-            # about the kill.
+            # a Bus Watchdog that a loaded host's stalls do not trip before the kill (at load
+            # 7-9 the real-port 100 ms expired during the ramp once in five runs), and a
+            # tracking limit for a simulated hand lagging the wall clock; this test is about
+            # the kill.
             "--packet-timeout-ms",
             "2000",
+            "--watchdog-ms",
+            "1000",
             "--tracking-limit",
             "3",
             log=log,
@@ -429,7 +433,7 @@ def test_a_killed_driver_loses_at_most_the_last_cycle(leap_hand, tmp_path):
         finally:
             proc.kill()
         before = read_log(log)
-        deadline = time.monotonic() + 120.0  # > 100 ms of silence, however slow the machine
+        deadline = time.monotonic() + 120.0  # > 1 s of silence, however slow the machine
         expired: list[int] = []
         while time.monotonic() < deadline:
             expired = [bus.register(s.servo_id, "Bus Watchdog") for s in bus.servos]
