@@ -22,6 +22,7 @@ pytestmark = pytest.mark.e2e
 
 IDS = list(range(16))
 TORQUE_ENABLE = 64
+OPERATING_MODE = 11
 MOCK_SETTINGS = ("--packet-timeout-ms", "1000", "--watchdog-ms", "1000")
 """For a mock bus on a busy machine (see tests/test_driver_signals.py)."""
 CONNECT_INSTRUCTIONS = 849
@@ -208,3 +209,26 @@ def test_two_hands_play_on_the_mock_bus_of_their_task(still_plan_file, tmp_path)
 def test_sim_of_two_hands_runs_the_task_scene(still_plan_file, tmp_path):
     proc, _ = play_still(still_plan_file, tmp_path, "--sim")
     assert any("of task two_hands_still.yaml, one scene" in line for line in proc.err), proc.err
+
+
+def test_a_port_that_cannot_be_opened_stops_before_either_hand_is_configured(
+    leap_hand, tmp_path, two_mocks
+):
+    """Every hand's port is opened before any hand is configured: a missing left port ends the
+    run in one line naming the left hand, and the right hand's servos were not configured
+    (their EEPROM untouched: Operating Mode still the mock's power-on default)."""
+    right, _ = two_mocks
+    plan = two_hand_plan(leap_hand, tmp_path / "two.npz")
+    log_path = tmp_path / "two.playlog"
+    args = play_args(plan, log_path, right, right)
+    args[args.index(f"left={right.port}")] = "left=/dev/nonexistent-dexbot"
+    proc = DexbotProcess(*args, log=log_path)
+    try:
+        rc = proc.finish()
+    finally:
+        proc.kill()
+    assert rc == 2, proc.err
+    assert "left hand: could not open /dev/nonexistent-dexbot" in proc.err[-1], proc.err
+    assert "configure" not in proc.phases, proc.phases
+    assert right.register(IDS, OPERATING_MODE) == [3] * 16  # the power-on default, not 5
+    both_off(right)

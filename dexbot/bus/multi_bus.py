@@ -119,8 +119,18 @@ class MultiBus(Bus):
         )
 
     def connect(self) -> BusInfo:
-        """Connect every hand's bus in role order; the first failure stops (the others are
-        still switched off and closed by the caller's safe end, as any opened bus)."""
+        """Open every hand's port first (where the bus can: `open_port`; a missing or busy
+        port is found before any hand is configured), then connect each in role order; the
+        first failure stops (the opened buses are still switched off and closed by the
+        caller's safe end, as any opened bus)."""
+        for role, bus in self.buses.items():
+            opener = getattr(bus, "open_port", None)
+            if opener is None:
+                continue
+            try:
+                opener()
+            except (BusError, DexbotError) as exc:
+                raise _named(role, exc) from exc
         for role, bus in self.buses.items():
             try:
                 bus.connect()

@@ -21,8 +21,15 @@ from dexbot.servo.facts import describe_hardware_error
 class SdkSetUp(SdkCycle):
     """The set-up layer of `SdkBus`."""
 
+    def open_port(self) -> None:
+        """Lock and open the port, nothing sent yet (`connect` does it if not done): so that
+        several hands' ports are all known to open before any hand is configured
+        (`dexbot.bus.multi_bus.MultiBus.connect`)."""
+        if self.port is None:
+            self._open()
+
     def connect(self) -> BusInfo:
-        self._open()
+        self.open_port()
         self.checkpoint("connect")
         self._set_latency()
         self._ping_all()
