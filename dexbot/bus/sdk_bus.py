@@ -103,12 +103,14 @@ class SdkBus(SdkSetUp):
         self.baud = int(config.baud_rate_bps or hand.servo_map.baud_rate_bps)
         self.codec = RawCodec(hand, self.mode)
         self.guard = CommandGuard(hand.limits, self.mode)
+        self.firmware: list[int] | None = None  # read at connect (`_ping_all`)
         self.table = self._common_table()
         self.ph = PacketHandler(PROTOCOL_VERSION)
         self.port: PortHandler | None = None
         self.layout = "indirect" if config.indirect else "direct"
         self.fast = config.fast_read
         self._fast_failures = 0
+        self._requested = False  # a fast read's request is out, its reply not yet taken
         self._opened_read = False  # a cycle's read has worked once (connect is done with it)
         self._notes: list[str] = list(config.notes)
         self._latency = "not set"
