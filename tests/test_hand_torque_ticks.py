@@ -10,7 +10,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from dexbot.driver.torque import nominal_stiffness
 from dexbot.robot import Hand
 from dexbot.robot.stiffness import MIN_TICKS, position_stiffness, torque_ticks
 
@@ -27,18 +26,16 @@ def _dclaw_with(tmp_path: Path, old: str, new: str) -> Hand:
     return Hand.load(folder)
 
 
-def test_the_stiffness_is_the_drivers_and_the_datasheets(leap_hand, tmp_path):
+def test_the_stiffness_is_the_datasheets(leap_hand, tmp_path):
     # K_t · P/128 · current unit · ticks/rad, from the e-manual's numbers
     kt = 0.93 / 1.80
     expected = kt * 600 / 128 * 1e-3 * 4096 / (2 * math.pi)
     k = position_stiffness(leap_hand)
     assert k[1] == pytest.approx(expected, rel=1e-12) == pytest.approx(1.5788, abs=1e-4)
-    assert np.array_equal(k, nominal_stiffness(leap_hand))
     stiff = _dclaw_with(tmp_path, "position_p_gain: 100", "position_p_gain: 800")
     k800 = position_stiffness(stiff)
     assert k800[0] == pytest.approx(14.3, abs=0.05)  # issue 13: 14.3 N·m/rad, 22 mN·m a tick
     assert k800[0] * 2 * math.pi / 4096 == pytest.approx(0.022, abs=0.0005)
-    assert np.array_equal(k800, nominal_stiffness(stiff))
 
 
 def _grip(hand: Hand, joints: list[int], torque: float) -> tuple[np.ndarray, np.ndarray]:
