@@ -35,12 +35,14 @@ def test_readme_lists_every_task() -> None:
 def test_every_task_loads_and_its_grasp_touches(path) -> None:
     task = load_task(path)
     assert task.n_frames >= 2
-    contacts = detect_contacts(Hand.load(task.hand.name), task)
-    assert contacts, "a bundled grasp must touch its object"
-    for c in contacts:
-        assert abs(c.gap_m) <= task.planner.contact_tolerance_m
-        assert np.isclose(np.linalg.norm(c.normal), 1.0)
-        assert abs(c.normal @ c.tangent) < 1e-12
+    for role in task.roles:  # every hand's grasp touches the object
+        view = task.for_hand(role)
+        contacts = detect_contacts(Hand.load(view.hand.name), view)
+        assert contacts, f"a bundled grasp must touch its object ({role})"
+        for c in contacts:
+            assert abs(c.gap_m) <= task.planner.contact_tolerance_m
+            assert np.isclose(np.linalg.norm(c.normal), 1.0)
+            assert abs(c.normal @ c.tangent) < 1e-12
 
 
 def test_lift_box_grasp_is_a_tripod_above_the_centre_of_mass(leap_hand) -> None:
