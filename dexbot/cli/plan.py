@@ -34,8 +34,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
                              "structure, cached under ~/.cache/dexbot ($DEXBOT_CACHE_DIR)")
     parser.add_argument("--no-jit", dest="jit", action="store_false",
                         help="evaluate the SQP's functions on casadi's SX virtual machine")
-    parser.add_argument("--hand", default=None,
-                        help="hand folder or name (default: the task's hand)")
+    parser.add_argument("--hand", action="append", default=None, metavar="[ROLE=]HAND",
+                        help="hand folder or name (default: the task's hand); for a task of "
+                             "several hands ROLE=HAND, once per hand to replace")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
@@ -53,12 +54,18 @@ def run(args: argparse.Namespace) -> int:
         raise DexbotError(f"--frames: expected at least 2 frames, found {args.frames}")
     t0 = time.perf_counter()
     task = load_task(args.task)
-    hand = Hand.load(args.hand or task.hand.name)
     options = PlanOptions(
         equilibrium_objective=not args.no_equilibrium_objective,
         max_frames=args.frames,
         synthesis=SynthesisOptions(solver=args.solver, jit=args.jit),
     )
+    if len(task.hands) > 1:
+        return _run_several(args, task, options, t0)
+    hands = args.hand or []
+    if len(hands) > 1 or any("=" in h for h in hands):
+        raise DexbotError(f"--hand: task {task.name!r} has one hand; expected one --hand HAND, "
+                          f"found {hands}")
+    hand = Hand.load(hands[0] if hands else task.hand.name)
     def note(message: str) -> None:
         if not args.quiet:
             tqdm.write(f"plan {task.name}: {message}", file=sys.stderr)
@@ -104,5 +111,67 @@ def run(args: argparse.Namespace) -> int:
     print(f"  {ticks.summary()}")
     for line in ticks.warnings:
         print(f"warning: {line}", file=sys.stderr)
+    print(f"wrote {path}")
+    return 0
+
+
+def _hand_overrides(args: argparse.Namespace, roles: tuple[str, ...]) -> dict[str, str]:
+    """--hand ROLE=HAND for a task of several hands: role -> hand folder or name."""
+    out: dict[str, str] = {}
+    for item in args.hand or []:
+        role, sep, name = item.partition("=")
+        if not sep or not name:
+            raise DexbotError(f"--hand: the task has hands {list(roles)}; expected ROLE=HAND, "
+                              f"found {item!r}")
+        if role not in roles:
+            raise DexbotError(f"--hand {item}: no hand of role {role!r}; the task's roles are "
+                              f"{list(roles)}")
+        out[role] = name
+    return out
+
+
+def _run_several(args: argparse.Namespace, task, options, t0: float) -> int:
+    """A task of several hands: one force plan, one synthesis per hand, a format_version 2
+    plan file (`dexbot.planner.multi`)."""
+    from tqdm import tqdm
+
+    from dexbot.planner.multi import MultiPlanner
+    from dexbot.planner.output import to_multi_plan
+    from dexbot.robot import Hand
+    from dexbot.robot.stiffness import torque_ticks
+
+    names = {h.role: h.name for h in task.hands}
+    names.update(_hand_overrides(args, task.roles))
+    hands = {role: Hand.load(name) for role, name in names.items()}
+    for role, hand in hands.items():
+        task.check_hand(hand, role)
+    planner = MultiPlanner(task, hands, options)
+    bar = tqdm(total=planner.n_frames, desc=f"plan {task.name}", unit="frame",
+               disable=args.quiet, file=sys.stderr, dynamic_ncols=True)
+    try:
+        result = planner.run(lambda k, n: bar.update(1))
+    finally:
+        bar.close()
+    plan = to_multi_plan(hands, task, result, options)
+    path = plan.save(args.output)
+    s = result.stats
+    frames = s["frames"]
+    print(f"planned {task.name}: {frames} frames ({frames / task.planner.frame_rate_hz:.2f} s "
+          f"at {task.planner.frame_rate_hz:g} Hz), hands {list(task.roles)}, objects "
+          f"{list(task.object_names)}")
+    for role, res in result.hands.items():
+        hs = res.stats
+        traj = plan.hands[role]
+        ticks = torque_ticks(hands[role], traj.u, traj.q, task.base_matrix(0, role))
+        held = result.object_of_role[role]
+        print(f"  {role} ({hands[role].name}, holds {held!r}): contacts "
+              f"{hs['contacts_initial']} at the grasp, "
+              f"{hs['contacts_added']} added (§4.3); largest constraint residual "
+              f"{hs['max_residual']:.2e}; synthesis {1e3 * hs['synthesis_time_s_mean']:.2f} "
+              f"ms/frame; {ticks.summary()}")
+        for line in ticks.warnings:
+            print(f"warning: {role}: {line}", file=sys.stderr)
+    print(f"  time per frame: {1e3 * s['frame_time_s_mean']:.2f} ms (every hand); total "
+          f"{time.perf_counter() - t0:.2f} s")
     print(f"wrote {path}")
     return 0

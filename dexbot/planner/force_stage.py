@@ -5,6 +5,8 @@ two-contact hold (the synthesis's line rows)."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 from numpy.typing import NDArray
 
@@ -18,6 +20,23 @@ from dexbot.task.model import Task
 from dexbot.task.motion import ObjectStates
 
 Vec = NDArray[np.float64]
+
+
+def plan_sticking_again(plan_once: Callable[[int, list[Contact], Vec | None], ForcePlan],
+                        k: int, contacts: list[Contact], q: Vec | None
+                        ) -> tuple[ForcePlan, int]:
+    """`plan_once(k, contacts, q)`; if the window is infeasible with sliding contacts, once
+    more with them static (`ForceStage.plan`). Returns the plan and how many were made
+    static."""
+    try:
+        return plan_once(k, contacts, q), 0
+    except InfeasibleWrenchError:
+        sliding = [c for c in contacts if c.state is ContactState.SLIDING]
+        if not sliding:
+            raise
+        fixed = [c.updated(state=ContactState.STATIC, slip_direction=None)
+                 if c.state is ContactState.SLIDING else c for c in contacts]
+        return plan_once(k, fixed, q), len(sliding)
 
 
 class ForceStage:
@@ -89,15 +108,7 @@ class ForceStage:
         window cannot be balanced that way, kinetic friction is not what the grasp needs, so the
         sliding contacts stick again (static pyramids) and the window is planned once more.
         Returns the plan and how many contacts were made static."""
-        try:
-            return self.plan_once(k, contacts, q), 0
-        except InfeasibleWrenchError:
-            sliding = [c for c in contacts if c.state is ContactState.SLIDING]
-            if not sliding:
-                raise
-            fixed = [c.updated(state=ContactState.STATIC, slip_direction=None)
-                     if c.state is ContactState.SLIDING else c for c in contacts]
-            return self.plan_once(k, fixed, q), len(sliding)
+        return plan_sticking_again(self.plan_once, k, contacts, q)
 
     def line_wrench(self, k: int, contacts: list[Contact]) -> list[Vec | None] | None:
         """For an object held by exactly two hand contacts and nothing else over the next

@@ -27,9 +27,10 @@ from typing import Any
 import numpy as np
 
 from dexbot.planner.loop import PlanOptions, PlanResult
+from dexbot.planner.multi import MultiPlanResult
 from dexbot.robot.hand import Hand
 from dexbot.task.model import Task
-from dexbot.trajectory import ContactRecords, Trajectory
+from dexbot.trajectory import ContactRecords, MultiPlan, ObjectTrack, Trajectory
 
 
 def software_versions() -> dict[str, str]:
@@ -128,3 +129,35 @@ def to_trajectory(hand: Hand, task: Task, result: PlanResult, options: PlanOptio
         wrist_pos=result.wrist_pos if len(result.wrist_pos) else None,
         wrist_quat=result.wrist_quat if len(result.wrist_quat) else None,
     )
+
+
+def to_multi_plan(hands: dict[str, Hand], task: Task, result: MultiPlanResult,
+                  options: PlanOptions) -> MultiPlan:
+    """The plan file object of a plan of several hands (format_version 2): each hand's own
+    trajectory (its header as `to_trajectory` writes it for the hand's view of the task, with
+    its role; its object arrays the object it holds), every object's track, and a header with
+    the task, the object each hand holds, each joint's wrench on its child per frame and the
+    run's statistics."""
+    trajs = {}
+    for role, res in result.hands.items():
+        view = task.for_hand(role, result.object_of_role[role])
+        traj = to_trajectory(hands[role], view, res, options)
+        traj.header["role"] = role
+        trajs[role] = traj
+    first = trajs[next(iter(trajs))].header
+    header = {
+        "task": {**first["task"], "hands": {h.role: h.name for h in task.hands}},
+        "planner": {k: v for k, v in first["planner"].items()
+                    if k not in ("ubar_Nm", "ubar_cap_ratio")},
+        "statistics": dict(result.stats),
+        "software": first["software"],
+    }
+    objects = {name: ObjectTrack(name, pos, quat) for name, (pos, quat) in result.objects.items()}
+    if task.joints:
+        header["joints"] = {
+            j.name: {"parent": j.parent, "child": j.child,
+                     "friction_torque_Nm": float(j.friction_torque_Nm),
+                     "wrench_on_child": result.joint_wrench[:, i].tolist()}
+            for i, j in enumerate(task.joints)}
+    header["hand_objects"] = dict(result.object_of_role)
+    return MultiPlan(t=result.t, hands=trajs, objects=objects, header=header)

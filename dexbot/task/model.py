@@ -328,19 +328,27 @@ class Task:
         in a task of one hand, the world in a task of several."""
         return self.hands[0].base if len(self.hands) == 1 else Pose()
 
-    def for_hand(self, role: str) -> Task:
-        """The task as one hand sees it: that hand alone, every object (poses and
-        trajectories in that hand's base frame), the environment, wrenches and joints."""
+    def for_hand(self, role: str, object_name: str | None = None) -> Task:
+        """The task as one hand sees it: that hand alone, every object (or only
+        `object_name`, with the environment contacts and wrenches that act on it), poses and
+        trajectories in that hand's base frame."""
         hand = self.hand_setup(role)
-        if len(self.hands) == 1:
+        objects = self.objects if object_name is None else (self.object_spec(object_name),)
+        env, wrenches = self.environment, self.external_wrenches
+        if object_name is not None and len(self.objects) > 1:
+            env = tuple(e for e in env if e.object_name == object_name)
+            wrenches = tuple(w for w in wrenches if w.object_name == object_name)
+        if len(self.hands) == 1 and object_name is None:
             return self
-        to_base = hand.base.inverse()
-        R, t = to_base.rotation, np.asarray(to_base.position_m)
-        objects = tuple(
-            dataclasses.replace(o, pose=to_base.compose(o.pose),
-                                trajectory=FramedTrajectory(o.trajectory, R, t))
-            for o in self.objects)
-        return dataclasses.replace(self, hands=(hand,), objects=objects)
+        if len(self.hands) > 1:
+            to_base = hand.base.inverse()
+            R, t = to_base.rotation, np.asarray(to_base.position_m)
+            objects = tuple(
+                dataclasses.replace(o, pose=to_base.compose(o.pose),
+                                    trajectory=FramedTrajectory(o.trajectory, R, t))
+                for o in objects)
+        return dataclasses.replace(self, hands=(hand,), objects=objects, environment=env,
+                                   external_wrenches=wrenches)
 
     # -- time -------------------------------------------------------------------------------
     @property

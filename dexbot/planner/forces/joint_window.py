@@ -1,0 +1,299 @@
+"""The window QP of §4 for several objects joined by revolute joints (issue 15: a lid on its
+bottle): one Newton–Euler block per object and frame, the joints' reaction wrenches as variables.
+
+Variables per frame t of the window: the hand contacts' λ_c^t ≥ 0 (f_c = R_o F_c λ_c, as in
+`dexbot.planner.forces`), and per joint j the wrench the parent applies to the child at the
+joint point x_J = c_p + R_p o_J (world): a force f_J (3, free in sign), the torque's two
+components orthogonal to the axis a_w = R_p a (free in sign: a revolute joint transmits them)
+and the friction torque τ_f about the axis, |τ_f| ≤ friction_torque_Nm while the joint is at
+rest (static friction) and −sign(θ̇)·friction_torque_Nm while it turns (kinetic, Coulomb: the
+hands must overcome it). With u1, u2 ⟂ a_w:
+
+    τ_J = τ1 u1 + τ2 u2 + τ_f a_w.
+
+Rows per frame (Eq. 1 per object, world, torques about each centre of mass c_o):
+
+    Σ_{c on o} [f_c; (R_o p_c) × f_c] + Σ_{j: child o} [f_J; (x_J − c_o) × f_J + τ_J]
+                                      − Σ_{j: parent o} [f_J; (x_J − c_o) × f_J + τ_J] = b_o,
+
+b_o = w_req − w_ext of object o; each active hand contact's grip row f_min ≤ Σλ ≤ f_max.
+
+Objective: Eq. 3 on the hand contacts (Σ_t ‖F^t λ^t − F^{t−1} λ^{t−1}‖², object frames,
+anchored at the window's first frame by the force applied at the last one), the null-space
+regulariser ρ(νᵀλ)² of each static pyramid, and ρ‖w_J‖² on the joint variables (the child's six
+rows fix w_J from the contacts; the term only makes the Hessian definite and, among contact
+sets balancing equally, prefers the smaller reaction). Solved by DAQP (dense), accepted only if
+every object's rows hold to `ACCEPT_RTOL` relative.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as cs
+import numpy as np
+from numpy.typing import NDArray
+
+from dexbot.planner.forces.assembly import NULL_VECTOR, REGULARISATION
+from dexbot.planner.forces.problem import ACCEPT_RTOL
+from dexbot.planner.friction import tangent_frame
+from dexbot.planner.newton_euler import skew
+
+Vec = NDArray[np.float64]
+
+JOINT_VARIABLES = 6
+"""Per joint and frame: f_J (3), τ1, τ2 (⟂ the axis), τ_f (about it)."""
+
+SLIDING_RATE_RAD_S = 1e-6
+"""A joint turning faster than this [rad/s] slides: its friction torque is kinetic,
+τ_f = −sign(θ̇)·friction_torque_Nm (Coulomb); slower, static: |τ_f| ≤ friction_torque_Nm."""
+
+
+@dataclass(frozen=True)
+class WindowJoint:
+    """A revolute joint as the window sees it: object indices, axis and point in the parent's
+    body frame, the largest friction torque [N·m]."""
+
+    parent: int
+    child: int
+    axis: Vec
+    point_m: Vec
+    friction_torque_Nm: float
+
+
+@dataclass(frozen=True, eq=False)
+class JointWindowProblem:
+    """One window of several objects (module docstring).
+
+    Attributes:
+        R: (n_obj, n, 3, 3) object rotations; c: (n_obj, n, 3) centres of mass [m] (world).
+        b: (n_obj, n, 6) wrench the contacts and joints supply, w_req − w_ext [N, N·m].
+        F: (m, n, 3, 4) hand-contact bases (object frame); free: (m, n, 4) 1 where λ may be > 0;
+            static: (m, n) 1 for a static pyramid; obj: (m,) the object of each contact.
+        p: (m, 3) contact points (object frame) [m]; f_prev: (m, 3) force applied at the last
+            frame (object frame) [N].
+        fmax, fmin: bounds of each active contact's normal force [N].
+        joints: the joints; joint_rate: (J, n) each joint's θ̇ [rad/s] (the task's).
+    """
+
+    R: Vec
+    c: Vec
+    b: Vec
+    F: Vec
+    free: Vec
+    static: Vec
+    obj: NDArray[np.int64]
+    p: Vec
+    f_prev: Vec
+    fmax: float
+    fmin: float
+    joints: tuple[WindowJoint, ...]
+    joint_rate: Vec
+
+    @property
+    def n(self) -> int:
+        return int(self.R.shape[1])
+
+
+@dataclass(frozen=True)
+class JointWindowResult:
+    """A solve: λ (m, n, 4), hand forces f_world (m, n, 3) [N], each joint's wrench on its
+    child (J, n, 6) [force N, torque N·m, world, at the joint point], the friction torque τ_f
+    (J, n) [N·m], the largest Newton–Euler residual per object and frame (n_obj, n) and the
+    solver's status."""
+
+    success: bool
+    lam: Vec
+    f_world: Vec
+    joint_wrench: Vec
+    friction_torque: Vec
+    residual: Vec
+    status: str
+
+
+def _torque_axes(a_w: Vec) -> Vec:
+    """3×3 columns (u1, u2, a_w): two unit vectors ⟂ the axis, then the axis."""
+    a, u1, u2 = tangent_frame(a_w, np.array([1.0, 0.0, 0.0]) if abs(a_w[0]) < 0.9
+                              else np.array([0.0, 1.0, 0.0]))
+    return np.column_stack([u1, u2, a])
+
+
+def _joint_maps(P: JointWindowProblem) -> tuple[Vec, Vec]:
+    """(J, n, 6, 6) the joint variables' columns in the child's rows (at the joint point
+    about the child's centre of mass), and (J, n, 6, 6) in the parent's rows (negated)."""
+    J, n = len(P.joints), P.n
+    child, parent = np.zeros((J, n, 6, 6)), np.zeros((J, n, 6, 6))
+    for j, jt in enumerate(P.joints):
+        for t in range(n):
+            Rp = P.R[jt.parent, t]
+            x = P.c[jt.parent, t] + Rp @ jt.point_m
+            W = np.zeros((6, 6))
+            W[:3, :3] = np.eye(3)
+            W[3:, 3:] = _torque_axes(Rp @ jt.axis)
+            for out, o, sign in ((child, jt.child, 1.0), (parent, jt.parent, -1.0)):
+                G = np.eye(6)
+                G[3:, :3] = skew(x - P.c[o, t])
+                out[j, t] = sign * G @ W
+    return child, parent
+
+
+def assemble(P: JointWindowProblem) -> dict[str, Vec]:
+    """Dense H, g, A, lba, uba, lbx, ubx of the window (variables frame-major: each frame's
+    λ of every contact, then its joint variables)."""
+    m, n, J, n_obj = P.F.shape[0], P.n, len(P.joints), P.R.shape[0]
+    per = 4 * m + JOINT_VARIABLES * J
+    nx = n * per
+
+    def lam(c: int, t: int) -> slice:
+        return slice(t * per + 4 * c, t * per + 4 * c + 4)
+
+    def wj(j: int, t: int) -> slice:
+        s = t * per + 4 * m + JOINT_VARIABLES * j
+        return slice(s, s + JOINT_VARIABLES)
+
+    # Eq. 3 as ‖D x − d‖², plus the regularisers
+    D = np.zeros((3 * m * n, nx))
+    d = np.zeros(3 * m * n)
+    for c in range(m):
+        for t in range(n):
+            r = slice(3 * (t * m + c), 3 * (t * m + c) + 3)
+            D[r, lam(c, t)] = P.F[c, t]
+            if t == 0:
+                d[r] = P.f_prev[c]
+            else:
+                D[r, lam(c, t - 1)] = -P.F[c, t - 1]
+    H = 2 * D.T @ D
+    g = -2 * D.T @ d
+    reg_static = REGULARISATION * np.outer(NULL_VECTOR, NULL_VECTOR)
+    for c in range(m):
+        for t in range(n):
+            s = lam(c, t)
+            H[s, s] += 2 * (P.static[c, t] * reg_static
+                            + (1 - P.static[c, t]) * REGULARISATION * np.diag(1 - P.free[c, t]))
+    for j in range(J):
+        for t in range(n):
+            s = wj(j, t)
+            H[s, s] += 2 * REGULARISATION * np.eye(JOINT_VARIABLES)
+    # rows: per frame, 6 per object, then one grip row per contact
+    rows = 6 * n_obj + m
+    A = np.zeros((n * rows, nx))
+    lba = np.zeros(n * rows)
+    uba = np.zeros(n * rows)
+    child, parent = _joint_maps(P)
+    for t in range(n):
+        r0 = t * rows
+        for c in range(m):
+            o = int(P.obj[c])
+            R = P.R[o, t]
+            G = np.vstack([np.eye(3), skew(R @ P.p[c])]) @ R
+            A[r0 + 6 * o:r0 + 6 * o + 6, lam(c, t)] = G @ P.F[c, t]
+            active = bool(np.any(P.free[c, t] > 0.5))
+            A[r0 + 6 * n_obj + c, lam(c, t)] = 1.0
+            lba[r0 + 6 * n_obj + c] = P.fmin if active else 0.0
+            uba[r0 + 6 * n_obj + c] = P.fmax
+        for j, jt in enumerate(P.joints):
+            A[r0 + 6 * jt.child:r0 + 6 * jt.child + 6, wj(j, t)] += child[j, t]
+            A[r0 + 6 * jt.parent:r0 + 6 * jt.parent + 6, wj(j, t)] += parent[j, t]
+        for o in range(n_obj):
+            lba[r0 + 6 * o:r0 + 6 * o + 6] = P.b[o, t]
+            uba[r0 + 6 * o:r0 + 6 * o + 6] = P.b[o, t]
+    lbx = np.zeros(nx)
+    ubx = np.full(nx, np.inf)
+    for c in range(m):
+        for t in range(n):
+            ubx[lam(c, t)] = np.where(P.free[c, t] > 0.5, np.inf, 0.0)
+    for j, jt in enumerate(P.joints):
+        for t in range(n):
+            s = wj(j, t)
+            lbx[s] = -np.inf
+            ubx[s] = np.inf
+            rate = float(P.joint_rate[j, t])
+            if abs(rate) > SLIDING_RATE_RAD_S:  # turning: kinetic friction opposes the turn
+                lbx[s.stop - 1] = ubx[s.stop - 1] = -np.sign(rate) * jt.friction_torque_Nm
+            else:  # at rest relative to the parent: static friction within its bound
+                lbx[s.stop - 1] = -jt.friction_torque_Nm
+                ubx[s.stop - 1] = jt.friction_torque_Nm
+    return {"h": H, "g": g, "a": A, "lba": lba, "uba": uba, "lbx": lbx, "ubx": ubx}
+
+
+_SOLVERS: dict[tuple[int, int, str], cs.Function] = {}
+
+ACTIVE_TOL = 1e-7
+"""A bound or row within this of its limit counts as active when polishing [N, N·m]."""
+
+
+def polish(M: dict[str, Vec], x: Vec) -> Vec:
+    """The solution of the equality-constrained QP of `x`'s active set (its variables at a
+    bound fixed there, its rows at a limit held there, every equality row), solved through the
+    KKT system: an active-set solver's answer to round-off (DAQP's least-distance form loses
+    digits on the joint variables' small curvature). Returns `x` itself if the polished point
+    leaves the bounds or the rows by more than `ACTIVE_TOL`, or the KKT system is singular."""
+    H, g, A = M["h"], M["g"], M["a"]
+    lbx, ubx, lba, uba = M["lbx"], M["ubx"], M["lba"], M["uba"]
+    at_lo = np.isfinite(lbx) & (x - lbx < ACTIVE_TOL)
+    at_hi = np.isfinite(ubx) & (ubx - x < ACTIVE_TOL)
+    fixed = at_lo | at_hi
+    value = np.where(at_lo, lbx, ubx)
+    ax = A @ x
+    eq = (lba == uba) | (ax - lba < ACTIVE_TOL) | (uba - ax < ACTIVE_TOL)
+    target = np.where((lba == uba) | (ax - lba < uba - ax), lba, uba)
+    free = ~fixed
+    Af = A[eq][:, free]
+    rhs = target[eq] - A[eq][:, fixed] @ value[fixed]
+    nf, ne = int(free.sum()), int(eq.sum())
+    K = np.zeros((nf + ne, nf + ne))
+    K[:nf, :nf] = H[np.ix_(free, free)]
+    K[:nf, nf:] = Af.T
+    K[nf:, :nf] = Af
+    r = np.concatenate([-(g[free] + H[np.ix_(free, fixed)] @ value[fixed]), rhs])
+    sol, *_ = np.linalg.lstsq(K, r, rcond=None)
+    y = x.copy()
+    y[fixed] = value[fixed]
+    y[free] = sol[:nf]
+    ay = A @ y
+    if (np.any(y < lbx - ACTIVE_TOL) or np.any(y > ubx + ACTIVE_TOL)
+            or np.any(ay < lba - ACTIVE_TOL) or np.any(ay > uba + ACTIVE_TOL)
+            or not np.all(np.isfinite(y))):
+        return x
+    return y
+
+
+def solve(P: JointWindowProblem, solver: str = "daqp") -> JointWindowResult:
+    """Solve the window; `success` only if the solver succeeded and every object's
+    Newton–Euler rows hold to `ACCEPT_RTOL` relative to 1 + max|b|."""
+    M = assemble(P)
+    nx, na = M["a"].shape[1], M["a"].shape[0]
+    key = (nx, na, solver)
+    fun = _SOLVERS.get(key)
+    if fun is None:
+        opts: dict = {"error_on_fail": False}
+        if solver == "highs":
+            opts["highs"] = {"output_flag": False}
+        fun = cs.conic("joint_window", solver, {"h": cs.Sparsity.dense(nx, nx),
+                                                "a": cs.Sparsity.dense(na, nx)}, opts)
+        _SOLVERS[key] = fun
+    out = fun(**{k: cs.DM(v) for k, v in M.items()})
+    x = polish(M, np.asarray(out["x"]).ravel())
+    status = str(fun.stats().get("return_status", ""))
+    ok = bool(fun.stats().get("success", False))
+    m, n, J, n_obj = P.F.shape[0], P.n, len(P.joints), P.R.shape[0]
+    per = 4 * m + JOINT_VARIABLES * J
+    X = x.reshape(n, per)
+    lam = np.clip(X[:, :4 * m].reshape(n, m, 4).transpose(1, 0, 2), 0.0, None)
+    f_world = np.zeros((m, n, 3))
+    for c in range(m):
+        for t in range(n):
+            f_world[c, t] = P.R[int(P.obj[c]), t] @ P.F[c, t] @ lam[c, t]
+    W = X[:, 4 * m:].reshape(n, J, JOINT_VARIABLES).transpose(1, 0, 2)
+    wrench = np.zeros((J, n, 6))
+    for j, jt in enumerate(P.joints):
+        for t in range(n):
+            wrench[j, t, :3] = W[j, t, :3]
+            wrench[j, t, 3:] = _torque_axes(P.R[jt.parent, t] @ jt.axis) @ W[j, t, 3:]
+    rows = (M["a"] @ np.concatenate([np.concatenate([lam[:, t].ravel(), W[:, t].ravel()])
+                                      for t in range(n)])).reshape(n, 6 * n_obj + m)
+    balance = rows[:, :6 * n_obj].reshape(n, n_obj, 6) - P.b.transpose(1, 0, 2)
+    residual = np.abs(balance).max(axis=2).T
+    scale = 1.0 + float(np.max(np.abs(P.b)))
+    ok = ok and float(residual.max(initial=0.0)) <= ACCEPT_RTOL * scale
+    return JointWindowResult(ok, lam, f_world, wrench, W[:, :, 5].copy(), residual, status)

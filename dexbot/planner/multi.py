@@ -1,0 +1,409 @@
+"""Fig. 2 for several hands on one object (issue 15): one force plan of the object with every
+hand's contacts, one hand-motion synthesis per hand.
+
+The window QP of §4 does not care whose contact it is: its Newton–Euler rows sum the forces of
+all the contacts on the object, so the hands' contacts enter one QP side by side (ids prefixed
+by the hand's role, "right/fingertip_capsule0"), with the smallest of the hands' grip limits.
+§4.3 adds a contact next to the most loaded ones on the hand that holds the source contact,
+through that hand's link poses (`HandsAdder`). Each hand then solves its own frame problem
+(Eq. 5–8, `SynthesisStage`) with its contacts' planned forces: the hands couple only through
+the planned forces. Each hand keeps its own contact book, wrist track, warm starts, equilibrium
+torques ū and records, and the result is one `PlanResult` per hand (`MultiPlanResult`), which
+`output.to_multi_plan` writes as a plan file of format_version 2.
+
+A task of one hand is planned by `loop.Planner`, unchanged.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from dexbot.errors import PlanningError, TaskError
+from dexbot.planner.contact_book import ContactBook
+from dexbot.planner.contact_update import contact_row, force_used, updated_contact
+from dexbot.planner.contacts import Contact, detect_contacts
+from dexbot.planner.equilibrium import Equilibrium, equilibrium_torques
+from dexbot.planner.force_stage import ForceStage
+from dexbot.planner.forces import ForcePlan
+from dexbot.planner.forces.addition import Addition, ContactAdder, Poses
+from dexbot.planner.objects_stage import ObjectsForceStage
+from dexbot.planner.plan_types import FrameRecord, PlanOptions, PlanResult
+from dexbot.planner.synthesis import SynthesizerCache
+from dexbot.planner.synthesis_stage import SynthesisStage
+from dexbot.planner.threads import single_threaded_blas
+from dexbot.planner.wrist import WristTrack
+from dexbot.robot.hand import Hand
+from dexbot.robot.tree import link_poses
+from dexbot.task.model import Task
+
+Vec = NDArray[np.float64]
+
+SEPARATOR = "/"
+"""Between a hand's role and its contact's own id in the shared force plan."""
+
+
+def role_of(contact_id: str) -> str:
+    """The role of the hand a contact id of the shared force plan belongs to."""
+    return contact_id.split(SEPARATOR, 1)[0]
+
+
+def own_id(contact_id: str) -> str:
+    """A contact id without its role prefix (the hand's own plan file names it so)."""
+    return contact_id.split(SEPARATOR, 1)[-1]
+
+
+@dataclass
+class HandRun:
+    """One hand's part of a plan run: its single-hand view of the task, its contacts and
+    their book, its wrist, its synthesis, the frames it has produced."""
+
+    role: str
+    hand: Hand
+    task: Task
+    wrist: WristTrack
+    book: ContactBook
+    cache: SynthesizerCache
+    synthesis: SynthesisStage | None = None
+    contacts: list[Contact] = field(default_factory=list)
+    q_hist: list[Vec] = field(default_factory=list)
+    records: list[FrameRecord] = field(default_factory=list)
+    x_h: dict[str, Vec] = field(default_factory=dict)
+    ubar: Vec | None = None
+    equilibrium: Equilibrium | None = None
+    n_added: int = 0
+    n_initial: int = 0
+
+
+class _ObjectOf(dict):
+    """contact id -> the index of its hand's object (by the id's role prefix)."""
+
+    def __init__(self, by_role: dict[str, int]):
+        super().__init__()
+        self.by_role = by_role
+
+    def __getitem__(self, contact_id: str) -> int:
+        return self.by_role[role_of(contact_id)]
+
+
+class _HandForces:
+    """What one hand's synthesis asks of the force stage: the wrench of a two-contact hold
+    (the line rows) only when this hand alone holds the object with two contacts."""
+
+    def __init__(self, forces: ForceStage | ObjectsForceStage, runs: list[HandRun], role: str):
+        self.forces, self.runs, self.role = forces, runs, role
+
+    def line_wrench(self, k: int, contacts: list[Contact]) -> list[Vec | None] | None:
+        if any(r.contacts for r in self.runs if r.role != self.role):
+            return None
+        return self.forces.line_wrench(k, contacts)
+
+
+class HandsAdder(ContactAdder):
+    """§4.3 over several hands: a new contact is made on the hand of its source contact, on a
+    link of that hand not yet in contact, through that hand's link poses at its current pose
+    (`poses_of(role)`); its id carries the role."""
+
+    def __init__(self, task: Task, hands: dict[str, Hand], poses_of: Callable[[str], Poses],
+                 base: ContactAdder):
+        super().__init__(task, base.hand, base.lp, base.tolerance, base.frame_index)
+        self.hands = hands
+        self.poses_of = poses_of
+        self._contacts: list[Contact] = []
+
+    def candidate(self, source: Contact, excluded: set[str], poses: Poses, frame: int, k: int,
+                  established: int) -> Contact | None:
+        role = role_of(source.id)
+        mine = {c.link for c in self._contacts if role_of(c.id) == role}
+        self.hand = self.hands[role]
+        try:
+            c = super().candidate(source, mine, self.poses_of(role), frame, k, established)
+        finally:
+            self.hand = self.hands[next(iter(self.hands))]
+        if c is None:
+            return None
+        c = dataclasses.replace(c, id=f"{role}{SEPARATOR}{c.id}")
+        self._contacts.append(c)
+        return c
+
+    def add(self, k: int, frames: range, contacts: list[Contact],
+            poses: Callable[[], Poses],
+            order_by: Callable[[int, list[Contact], Vec], list[float]]) -> Addition:
+        self._contacts = list(contacts)
+        return super().add(k, frames, contacts, poses, order_by)
+
+
+@dataclass
+class MultiPlanResult:
+    """A finished plan of several hands: one `PlanResult` per role (its q, u, records,
+    contacts, wrist; its object_pos/quat the object it holds), each object's world track
+    name -> (pos (F, 3) [m], quat (F, 4) wxyz), the object each hand holds, each joint's wrench
+    on its child per frame (F, J, 6) [N, N·m, world; NaN where not planned], and the run's
+    shared statistics."""
+
+    t: Vec
+    hands: dict[str, PlanResult]
+    objects: dict[str, tuple[Vec, Vec]]
+    object_of_role: dict[str, str]
+    joint_wrench: Vec
+    stats: dict
+
+
+class MultiPlanner:
+    """Runs Fig. 2 for a task of several hands holding one object (module docstring).
+
+    Args:
+        task: a loaded task with several hands and one object.
+        hands: role -> the hand (loaded from each `HandSetup.name` where missing).
+        options: run settings (as `loop.Planner`).
+    """
+
+    def __init__(self, task: Task, hands: dict[str, Hand] | None = None,
+                 options: PlanOptions | None = None):
+        if task.planner.joint_torque_limits:
+            raise PlanningError(
+                f"task {task.name!r}: planner.joint_torque_limits is not available for several "
+                "hands yet (the torque-cap rows are one hand's); remove it")
+        hands = dict(hands or {})
+        self.task = task
+        self.options = options or PlanOptions()
+        self.dt = float(task.dt_s)
+        n_task = int(task.n_frames)
+        self.n_frames = n_task if self.options.max_frames is None else min(
+            n_task, int(self.options.max_frames))
+        if self.n_frames < 2:
+            raise PlanningError(
+                f"task {task.name!r}: expected at least 2 frames to plan, found {self.n_frames}")
+        self.states = {o.name: task.object_states(range(self.n_frames), o.name)
+                       for o in task.objects}
+        self.runs: list[HandRun] = []
+        self.object_of_role: dict[str, str] = {}
+        for setup in task.hands:
+            hand = hands.get(setup.role) or Hand.load(setup.name)
+            name = self._held_object(setup.role, hand)
+            self.object_of_role[setup.role] = name
+            view = task.for_hand(setup.role, name)
+            wrist = WristTrack(view, self.n_frames)
+            self.runs.append(HandRun(setup.role, hand, view, wrist,
+                                     ContactBook(view, hand, self.states[name], wrist),
+                                     SynthesizerCache()))
+        grips = [task.planner.grip_force_limit_N
+                 if task.planner.grip_force_limit_N is not None
+                 else float(r.hand.servo_map.grip_force_limit_N) for r in self.runs]
+        self.grip_force_limit_N = float(min(grips))
+        self.force_task = dataclasses.replace(
+            self.runs[0].task, planner=dataclasses.replace(
+                task.planner, grip_force_limit_N=self.grip_force_limit_N))
+
+    def _held_object(self, role: str, hand: Hand) -> str:
+        """The one object a hand's grasp touches (a task of one object: that one)."""
+        task = self.task
+        if len(task.objects) == 1:
+            return task.objects[0].name
+        touched = []
+        for o in task.objects:
+            try:
+                if detect_contacts(hand, task.for_hand(role, o.name)):
+                    touched.append(o.name)
+            except TaskError as exc:
+                if "touches nothing" not in str(exc):
+                    raise
+        if len(touched) != 1:
+            raise PlanningError(
+                f"task {task.name!r}: hand {role!r} touches {touched or 'no object'}; expected "
+                "each hand's grasp to hold exactly one object")
+        return touched[0]
+
+    def run_of(self, role: str) -> HandRun:
+        for r in self.runs:
+            if r.role == role:
+                return r
+        raise PlanningError(f"no hand of role {role!r}; roles {[r.role for r in self.runs]}")
+
+    def _poses(self, role: str) -> Poses:
+        r = self.run_of(role)
+        k = len(r.q_hist) - 1
+        return link_poses(r.hand, r.q_hist[-1], r.wrist.pose(max(k, 0)))
+
+    def run(self, progress: Callable[[int, int], None] | None = None) -> MultiPlanResult:
+        """Plan every frame; `progress(k, n_frames)` after each one."""
+        with single_threaded_blas():
+            return self._run(progress)
+
+    def _split(self, plan: ForcePlan) -> dict[str, ForcePlan]:
+        """Each hand's part of a force plan (its contacts, in plan order)."""
+        out = {}
+        for r in self.runs:
+            idx = [i for i, c in enumerate(plan.contacts) if role_of(c.id) == r.role]
+            d = plan.diagnostics
+            out[r.role] = dataclasses.replace(
+                plan, contacts=tuple(plan.contacts[i] for i in idx),
+                added=tuple(c for c in plan.added if role_of(c.id) == r.role),
+                lambdas=plan.lambdas[idx], bases_world=plan.bases_world[idx],
+                forces_world=plan.forces_world[idx],
+                diagnostics=dataclasses.replace(d, normal_force_N=d.normal_force_N[idx],
+                                                friction_ratio=d.friction_ratio[idx]))
+        return out
+
+    def _run(self, progress: Callable[[int, int], None] | None) -> MultiPlanResult:
+        task, opt = self.task, self.options
+        t_start = time.perf_counter()
+        forces = self._force_stage()
+        for r in self.runs:
+            q0 = task.grasp_vector(r.hand.joint_names, r.role)
+            r.q_hist = [q0.copy(), q0.copy()]
+            r.contacts = [dataclasses.replace(c, id=f"{r.role}{SEPARATOR}{c.id}")
+                          for c in detect_contacts(r.hand, r.task)]
+            r.n_initial = len(r.contacts)
+            r.cache.reset_warm_starts()
+            r.synthesis = SynthesisStage(r.book, _HandForces(forces, self.runs, r.role),
+                                         r.cache, opt)  # type: ignore[arg-type]
+        t0 = time.perf_counter()
+        plan0 = forces.plan_once(0, [c for r in self.runs for c in r.contacts], None)
+        force_t0 = time.perf_counter() - t0
+        w_u, w_q = ((1.0, float(task.planner.motion_weight)) if opt.equilibrium_objective
+                    else (0.0, 1.0))
+        for r, part in zip(self.runs, self._split(plan0).values(), strict=True):
+            q0 = r.q_hist[0]
+            r.contacts = [r.book.register(c, 0, q0) for c in part.contacts]
+            active = [i for i, c in enumerate(r.contacts) if c.active(0)]
+            r.equilibrium = equilibrium_torques(
+                r.hand, r.wrist.pose(0), q0, [r.contacts[i].link for i in active],
+                [r.contacts[i].h for i in active], [part.forces_world[i, 0] for i in active])
+            r.ubar = r.equilibrium.torque_Nm
+            rows0 = [contact_row(r.book, c, 0, part.lambdas[i, 0], part.forces_world[i, 0],
+                                 "added" if not c.active(0) else c.state.value)
+                     for i, c in enumerate(r.contacts)]
+            r.records = [FrameRecord(0, q0.copy(), r.ubar.copy(), rows0, "equilibrium", "grasp",
+                                     0, 0.0, force_t0, 0.0, {},
+                                     [own_id(c.id) for c in part.added])]
+            r.n_added = len(part.added)
+        if progress is not None:
+            progress(0, self.n_frames)
+        n_restuck = 0
+        self._frame_times: list[float] = []
+        for k in range(1, self.n_frames):
+            t_frame = time.perf_counter()
+            plan, restuck = forces.plan(k, [c for r in self.runs for c in r.contacts], None)
+            force_t = time.perf_counter() - t_frame
+            n_restuck += restuck
+            for r, part in zip(self.runs, self._split(plan).values(), strict=True):
+                self._synthesise(r, k, part, w_u, w_q, force_t)
+            self._frame_times.append(time.perf_counter() - t_frame)
+            if progress is not None:
+                progress(k, self.n_frames)
+        return self._result(plan0, n_restuck, forces, time.perf_counter() - t_start)
+
+    def _force_stage(self) -> ForceStage | ObjectsForceStage:
+        """One object: the force stage of `loop` with every hand's contacts (§4.3 per hand,
+        `HandsAdder`); several: `ObjectsForceStage` (a Newton–Euler block per object, the
+        joints' reactions)."""
+        if len(self.task.objects) > 1:
+            names = list(self.task.object_names)
+            object_of = _ObjectOf({r.role: names.index(self.object_of_role[r.role])
+                                   for r in self.runs})
+            return ObjectsForceStage(self.task, object_of, self.n_frames,  # type: ignore[arg-type]
+                                     self.grip_force_limit_N)
+        name = self.task.objects[0].name
+        forces = ForceStage(self.force_task, self.runs[0].hand, self.options,
+                            self.states[name], None)
+        fp = forces.force_planners()[0]
+        fp._adder = HandsAdder(self.force_task, {r.role: r.hand for r in self.runs},
+                               self._poses, fp.adder)
+        return forces
+
+    def _synthesise(self, r: HandRun, k: int, part: ForcePlan, w_u: float, w_q: float,
+                    force_t: float) -> None:
+        """Frame k of one hand: its synthesis with its contacts' planned forces, then its
+        contacts' new points and states (Fig. 2, steps 2–3)."""
+        assert r.synthesis is not None and r.ubar is not None
+        t0 = time.perf_counter()
+        q_prev, q_prev2 = r.q_hist[-1], r.q_hist[-2]
+        contacts = [r.book.register(c, k, q_prev) for c in part.contacts]
+        r.n_added += len(part.added)
+        res, inputs, solver_used, built = r.synthesis.solve(
+            k, contacts, part, q_prev, q_prev2, r.ubar, w_u, w_q, r.x_h)
+        if 0 in res.base:
+            r.wrist.record(k, res.base[0])
+        rows, new_contacts = [], []
+        r.x_h = {c.id: res.x_h[i] for i, c in enumerate(contacts)}
+        for i, c in enumerate(contacts):
+            c_new = updated_contact(r.book, c, res, i, k, inputs[i], self.options.slide_speed_m_s)
+            f_used = force_used(r.book, c, inputs[i], res.p[i], k)
+            geo = r.book.geometry[c.id]
+            st = "added" if k < geo.established_frame else c_new.state.value
+            rows.append(contact_row(r.book, c_new, k, part.lambdas[i, 0], f_used, st))
+            new_contacts.append(c_new)
+        r.contacts = new_contacts
+        r.q_hist.append(res.q.copy())
+        r.records.append(FrameRecord(k, res.q.copy(), res.u.copy(), rows, solver_used,
+                                     res.status, res.iterations, res.solve_time_s, force_t,
+                                     res.max_residual, res.residuals,
+                                     [own_id(c.id) for c in part.added],
+                                     time.perf_counter() - t0 + force_t, built))
+
+    def _result(self, plan0: ForcePlan, n_restuck: int, forces: ForceStage | ObjectsForceStage,
+                total: float) -> MultiPlanResult:
+        from dexbot.planner.loop import _rot_to_quat_wxyz
+
+        t = np.asarray(self.task.frame_time_s(np.arange(self.n_frames, dtype=np.float64)),
+                       dtype=np.float64)
+        tracks = {name: (np.array(s.position_m),
+                         np.array([_rot_to_quat_wxyz(R) for R in s.rotation]))
+                  for name, s in self.states.items()}
+        out: dict[str, PlanResult] = {}
+        for r in self.runs:
+            assert r.equilibrium is not None
+            q = np.array([rec.q for rec in r.records])
+            u = np.array([rec.u for rec in r.records])
+            qd = np.zeros_like(q)
+            qd[1:] = np.diff(q, axis=0) / self.dt
+            syn = np.array([rec.synthesis_time_s for rec in r.records[1:]])
+            stats = {
+                "frames": self.n_frames,
+                "contacts_initial": r.n_initial,
+                "contacts_added": r.n_added,
+                "max_residual": float(max((rec.max_residual for rec in r.records), default=0)),
+                "synthesis_time_s_mean": float(syn.mean()) if syn.size else 0.0,
+                "force_time_s_mean": float(np.mean([rec.force_time_s
+                                                    for rec in r.records[1:]])),
+                "frame_time_s_mean": float(np.mean([rec.frame_time_s - rec.build_time_s
+                                                    for rec in r.records[1:]])),
+                "total_time_s": total,
+                "startup_time_s": 0.0,
+                "build_time_s": float(sum(rec.build_time_s for rec in r.records)),
+                "solvers_compiled": len(r.cache),
+                "synthesis_generated_c": sum(1 for s in r.cache.synthesizers() if s.compiled),
+                "synthesis_compiling": sum(1 for s in r.cache.synthesizers() if s.compiling),
+                "ipopt_fallbacks": sum(1 for rec in r.records[1:] if rec.solver == "ipopt"),
+                "equilibrium_cap_ratio": r.equilibrium.cap_ratio,
+                "sliding_contacts_restuck": n_restuck,
+                "force_qp_fallbacks": forces.fallbacks,
+            }
+            pos, quat = tracks[self.object_of_role[r.role]]
+            out[r.role] = PlanResult(
+                t=t, q=q, qd=qd, u=u, object_pos=pos, object_quat=quat, records=r.records,
+                equilibrium=r.equilibrium,
+                contact_ids=[own_id(i) for i in r.book.ids], stats=stats,
+                wrist_pos=r.wrist.positions(), wrist_quat=r.wrist.quaternions(),
+                wrist_mode=r.wrist.mode)
+        built = sum(rec.build_time_s for r in self.runs for rec in r.records)
+        steady = (sum(self._frame_times) - built) / max(len(self._frame_times), 1)
+        wrenches = getattr(forces, "joint_wrench", {})
+        joint_wrench = np.array([wrenches.get(k, np.full((len(self.task.joints), 6), np.nan))
+                                 for k in range(self.n_frames)]).reshape(
+                                     self.n_frames, len(self.task.joints), 6)
+        return MultiPlanResult(
+            t=t, hands=out, objects=tracks, object_of_role=dict(self.object_of_role),
+            joint_wrench=joint_wrench,
+            stats={"frames": self.n_frames, "total_time_s": total,
+                   "frame_time_s_mean": float(steady),
+                   "contacts_initial": sum(r.n_initial for r in self.runs),
+                   "contacts_added": sum(r.n_added for r in self.runs),
+                   "max_residual": max(h.stats["max_residual"] for h in out.values()),
+                   "force_qp_fallbacks": forces.fallbacks})
