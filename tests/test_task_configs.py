@@ -35,9 +35,14 @@ def test_readme_lists_every_task() -> None:
 def test_every_task_loads_and_its_grasp_touches(path) -> None:
     task = load_task(path)
     assert task.n_frames >= 2
-    for role in task.roles:  # every hand's grasp touches the object
-        view = task.for_hand(role)
-        contacts = detect_contacts(Hand.load(view.hand.name), view)
+    for role in task.roles:  # every hand's grasp touches one of the objects
+        hand = Hand.load(task.hand_setup(role).name)
+        contacts = []
+        for name in task.object_names:
+            try:
+                contacts += detect_contacts(hand, task.for_hand(role, name))
+            except TaskError as exc:
+                assert "touches nothing" in str(exc) and len(task.objects) > 1, exc
         assert contacts, f"a bundled grasp must touch its object ({role})"
         for c in contacts:
             assert abs(c.gap_m) <= task.planner.contact_tolerance_m
