@@ -6,9 +6,11 @@ description: |
   A right and a left LEAP Hand carry a 250 g box, 30 cm long, between them:
   each hand's thumb, index and middle fingertips pinch one end (the tripod of
   lift_box, 10 cm either side of the centre of mass), palms down, and together
-  they lift it 3 cm in 1 s and hold it. One tripod holds at most 198 g within
-  its joint torque caps (lift_box_heavy), so neither hand could lift it alone;
-  the force planner shares the weight between the six contacts of both hands
+  they lift it 3 cm in 1 s and hold it. Held at one end, the box's moment about
+  one tripod is more than that hand's torque-capped fingers resist (the force
+  LP with the joint torque caps is infeasible even at 50 g), so neither hand
+  could hold it alone; the force planner shares the weight between the six
+  contacts of both hands
   in one window QP, and each hand's synthesis realises its own contacts'
   forces. Forces planned inside 70 % of μ with at least 0.3 N per contact.
 hands:

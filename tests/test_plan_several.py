@@ -18,6 +18,7 @@ from dexbot.planner.contacts import detect_contacts
 from dexbot.planner.forces import ForcePlanner
 from dexbot.planner.multi import MultiPlanner, role_of
 from dexbot.robot import GRAVITY_M_S2, Hand
+from dexbot.robot.tree import link_poses
 from dexbot.task import load_task
 from dexbot.trajectory import Trajectory, load_plan
 
@@ -199,3 +200,65 @@ def test_whole_bottle_twist_turns_the_lid_100_degrees(tmp_path):
     assert plan.n_frames == task.n_frames
     _check_bottle_plan(task, plan, task.n_frames)
     assert _rotation_deg(plan.objects["bottle"].quat[-1], plan.objects["lid"].quat[-1]) > 90.0
+
+
+def test_one_hand_alone_cannot_hold_the_box(task, hands):
+    """Held at one end, the box's moment about one tripod is more than that hand's torque-capped
+    fingers resist (the force LP with the linearised joint torque caps is infeasible), while
+    both hands' plan keeps every torque within the caps (test_each_hand_satisfies_its_equations,
+    plan_checks' u limits)."""
+    for role in task.roles:
+        view = task.for_hand(role)
+        view = dataclasses.replace(view, planner=dataclasses.replace(view.planner,
+                                                                     joint_torque_limits=True))
+        fp = ForcePlanner(view, hands[role], qp_solver="daqp")
+        feasibility = fp.feasibility(0, detect_contacts(hands[role], view))
+        assert not feasibility.feasible
+        # the torque left unbalanced: about world x, across the box (its weight 10 cm away)
+        assert abs(feasibility.unbalanced_wrench[3]) > 0.1
+
+
+GRIP = 2.0
+
+
+def test_contact_addition_works_per_hand(task, hands):
+    """§4.3 with two hands: a 1.25 N push down on the box's right end from frame 15 (contacts of
+    GRIP N at most) leaves the window from frame 12 infeasible at 15. Every contact §4.3 adds
+    belongs to a hand (its id's role), on a link of that hand not yet in contact, its hand
+    point within 5 cm of its object point through that hand's own kinematics (the other hand's
+    link of the same name at least 5 cm farther); the first one, next to the most loaded contact,
+    is the overloaded right hand's. (They land on the box's top face, pushing down: §4.3 finds
+    no support from below here, which is the method's, not the hands'.)"""
+    from dexbot.task.environment import ExternalWrench
+
+    push = ExternalWrench(force_N=np.array([0.0, 0.0, -1.25]), torque_Nm=np.zeros(3),
+                          point_m=np.array([0.0, 0.1, 0.0]), start_s=0.5)
+    R0, c0 = task.object_pose_world(0)
+    assert (R0 @ push.point_m + c0)[1] > 0.09  # the right hand's end (world +y)
+    heavy = dataclasses.replace(task, external_wrenches=(push,), planner=dataclasses.replace(
+        task.planner, grip_force_limit_N=GRIP))
+    mp = MultiPlanner(heavy, hands)
+    for r in mp.runs:
+        q0 = heavy.grasp_vector(r.hand.joint_names, r.role)
+        r.q_hist = [q0, q0]
+        r.contacts = [dataclasses.replace(c, id=f"{r.role}/{c.id}")
+                      for c in detect_contacts(r.hand, r.task)]
+    fp = mp._force_stage().force_planners()[0]
+    contacts = [c for r in mp.runs for c in r.contacts]
+    assert fp.feasibility(12, contacts).feasible and not fp.feasibility(15, contacts).feasible
+    out = fp.adder.add(12, range(12, 18), contacts, lambda: {}, fp._force_order)
+    assert out.added and role_of(out.added[0].id) == "right"
+    R, c = heavy.object_pose_world(15)
+    used = {role: {x.link for x in mp.run_of(role).contacts} for role in ("right", "left")}
+    for added in out.added:
+        role = role_of(added.id)
+        other = "left" if role == "right" else "right"
+        assert added.established_frame == 15 and added.link not in used[role]
+        used[role].add(added.link)
+        p_world = R @ added.p + c
+        on = {}
+        for who in (role, other):
+            run = mp.run_of(who)
+            R_l, x_l = link_poses(run.hand, run.q_hist[-1], run.wrist.pose(12))[added.link]
+            on[who] = np.linalg.norm(R_l @ added.h + x_l - p_world)
+        assert on[role] < 0.05 and on[other] > on[role] + 0.05

@@ -120,11 +120,8 @@ class HandsAdder(ContactAdder):
                   established: int) -> Contact | None:
         role = role_of(source.id)
         mine = {c.link for c in self._contacts if role_of(c.id) == role}
-        self.hand = self.hands[role]
-        try:
-            c = super().candidate(source, mine, self.poses_of(role), frame, k, established)
-        finally:
-            self.hand = self.hands[next(iter(self.hands))]
+        c = super().candidate(source, mine, self.poses_of(role), frame, k, established,
+                              self.hands[role])
         if c is None:
             return None
         c = dataclasses.replace(c, id=f"{role}{SEPARATOR}{c.id}")

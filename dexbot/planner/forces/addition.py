@@ -70,13 +70,14 @@ class ContactAdder:
         self.count = 0  # contacts added so far (names them)
 
     def candidate(self, source: Contact, excluded: set[str], poses: Poses, frame: int, k: int,
-                  established: int) -> Contact | None:
+                  established: int, hand: Hand | None = None) -> Contact | None:
         """The hand point closest to `source.h` on a link not in `excluded`, and the object
-        point closest to it at `frame` (§4.3); None if every link is excluded."""
+        point closest to it at `frame` (§4.3); None if every link is excluded. `hand` (default
+        this adder's) is the hand `source` and `poses` belong to."""
         R_s, x_s = poses[source.link]
         target = R_s @ source.h + x_s
         best = None
-        for s in self.hand.contact_surfaces:
+        for s in (hand or self.hand).contact_surfaces:
             if s.link in excluded:
                 continue
             R_l, x_l = poses[s.link]
