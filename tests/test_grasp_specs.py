@@ -21,7 +21,17 @@ from dexbot.task import task_from_dict
 
 REPO = Path(__file__).resolve().parents[1]
 CONFIGS = REPO / "configs"
-SPECS = sorted((CONFIGS / "grasps").glob("*.yaml"))
+ALL_SPECS = sorted((CONFIGS / "grasps").glob("*.yaml"))
+SPECS = [p for p in ALL_SPECS if (CONFIGS / p.name).is_file()]
+"""Specs of single-hand tasks: `dexbot grasp` writes the whole task."""
+HAND_SPECS = [p for p in ALL_SPECS if p not in SPECS]
+"""Specs of one hand of a task of several (`<task>_<role>.yaml`): the task's hands: entry of
+that role holds the grasp and base pose `dexbot grasp` makes of it (docs/scenarios.md)."""
+
+
+def _task_and_role(spec: Path) -> tuple[str, str]:
+    stem, _, role = spec.stem.rpartition("_")
+    return stem, role
 
 
 def _spec(name: str) -> dict:
@@ -29,7 +39,28 @@ def _spec(name: str) -> dict:
 
 
 def test_every_bundled_task_has_a_grasp_spec():
-    assert {p.stem for p in SPECS} == {p.stem for p in CONFIGS.glob("*.yaml")}
+    """A spec per single-hand task, a spec per hand of a task of several hands."""
+    expected = set()
+    for path in CONFIGS.glob("*.yaml"):
+        raw = yaml.safe_load(path.read_text())
+        roles = [h["role"] for h in raw["hands"]] if "hands" in raw else [None]
+        expected |= {path.stem if r is None else f"{path.stem}_{r}" for r in roles}
+    assert {p.stem for p in ALL_SPECS} == expected
+
+
+@pytest.mark.parametrize("spec", HAND_SPECS, ids=[p.stem for p in HAND_SPECS])
+def test_each_hand_of_a_bundled_task_is_what_dexbot_grasp_makes_of_its_spec(spec):
+    name, role = _task_and_role(spec)
+    raw = yaml.safe_load((CONFIGS / f"{name}.yaml").read_text())
+    entry = next(h for h in raw["hands"] if h["role"] == role)
+    made = make_task(yaml.safe_load(spec.read_text()), base_dir=spec.parent)
+    assert made["hand"]["name"] == entry["name"]
+    assert np.allclose(made["hand"]["base_position_m"], entry["base_position_m"], atol=1e-7)
+    assert np.allclose(made["hand"]["base_orientation"]["quat_wxyz"],
+                       entry["base_orientation"]["quat_wxyz"], atol=1e-9)
+    got, want = made["grasp"]["joint_angles_rad"], entry["grasp"]["joint_angles_rad"]
+    assert set(got) == set(want)
+    assert np.allclose([got[j] for j in want], [want[j] for j in want], atol=5e-7)
 
 
 @pytest.mark.parametrize("spec", SPECS, ids=[p.stem for p in SPECS])
