@@ -61,6 +61,9 @@ def main() -> None:
         cache = SynthesizerCache()
         try:
             task = load_task(name)
+            if task.several:
+                fps_all, rt_all = _several(name, task, options, fps_all, rt_all)
+                continue
             task_hand = hand if task.hand.name == "leap_hand" else Hand.load(task.hand.name)
             first = Planner(task, task_hand, options, cache).run()
             t1 = time.perf_counter()
@@ -98,6 +101,31 @@ def main() -> None:
     print(f"load average {os.getloadavg()[0]:.2f} at the end")
     print(f"plan_fps_min={min(fps_all) if fps_all else 0.0:.1f}")
     print(f"plan_rt_factor_min={min(rt_all) if rt_all else 0.0:.2f}")
+
+
+def _several(name: str, task, options: PlanOptions, fps_all: list, rt_all: list
+             ) -> tuple[list, list]:
+    """A task of several hands or objects (`dexbot.planner.multi`): the second of two runs,
+    frames/s of the whole frame (every hand), force planning and synthesis per frame."""
+    from dexbot.planner.multi import MultiPlanner
+
+    MultiPlanner(task, options=options).run()
+    result = MultiPlanner(task, options=options).run()
+    s = result.stats
+    fps = 1.0 / float(s["frame_time_s_mean"])
+    rate = float(task.planner.frame_rate_hz)
+    fps_all.append(fps)
+    rt_all.append(fps / rate)
+    hands = result.hands.values()
+    force = max(h.stats["force_time_s_mean"] for h in hands)
+    synth = sum(h.stats["synthesis_time_s_mean"] for h in hands)
+    ipopt = sum(h.stats["ipopt_fallbacks"] for h in hands)
+    print(f"{name:<16} {s['frames']:>6} {fps:>7.1f} {fps / rate:>6.2f} {'':>7} {'':>8} "
+          f"{1e3 / fps:>9.2f} {'':>7} {1e3 * force:>9.2f} {1e3 * synth:>9.2f} {'':>5} "
+          f"{ipopt:>5} {'':>4} {s['force_qp_fallbacks']:>5} {'':>9} {'':>9} {'':>3} "
+          f"{s['contacts_added']:>5} {s['max_residual']:>9.1e}  ({len(task.hands)} hands, "
+          f"{len(task.objects)} objects)")
+    return fps_all, rt_all
 
 
 if __name__ == "__main__":
