@@ -227,7 +227,7 @@ def polish(M: dict[str, Vec], x: Vec) -> Vec:
     bound fixed there, its rows at a limit held there, every equality row), solved through the
     KKT system: an active-set solver's answer to round-off (DAQP's least-distance form loses
     digits on the joint variables' small curvature). Returns `x` itself if the polished point
-    leaves the bounds or the rows by more than `ACTIVE_TOL`, or the KKT system is singular."""
+    leaves the bounds or the rows by more than `ACTIVE_TOL`."""
     H, g, A = M["h"], M["g"], M["a"]
     lbx, ubx, lba, uba = M["lbx"], M["ubx"], M["lba"], M["uba"]
     at_lo = np.isfinite(lbx) & (x - lbx < ACTIVE_TOL)
@@ -246,7 +246,10 @@ def polish(M: dict[str, Vec], x: Vec) -> Vec:
     K[:nf, nf:] = Af.T
     K[nf:, :nf] = Af
     r = np.concatenate([-(g[free] + H[np.ix_(free, fixed)] @ value[fixed]), rhs])
-    sol, *_ = np.linalg.lstsq(K, r, rcond=None)
+    try:  # LU; a singular KKT system (dependent active rows): least squares
+        sol = np.linalg.solve(K, r)
+    except np.linalg.LinAlgError:
+        sol, *_ = np.linalg.lstsq(K, r, rcond=None)
     y = x.copy()
     y[fixed] = value[fixed]
     y[free] = sol[:nf]
@@ -258,10 +261,29 @@ def polish(M: dict[str, Vec], x: Vec) -> Vec:
     return y
 
 
-def solve(P: JointWindowProblem, solver: str = "daqp") -> JointWindowResult:
-    """Solve the window; `success` only if the solver succeeded and every object's
-    Newton–Euler rows hold to `ACCEPT_RTOL` relative to 1 + max|b|."""
-    M = assemble(P)
+def _solve_daqp(M: dict[str, Vec]) -> tuple[Vec, bool, str]:
+    """DAQP through its own Python interface (dense; the λ fixed at zero removed), as
+    `window_qp.DaqpWindowQP` does below its least-distance size."""
+    import daqp
+
+    from dexbot.planner.forces.window_qp import DAQP_EQUALITY, DAQP_INF, DAQP_OPTIONS
+
+    lbx, ubx = M["lbx"], M["ubx"]
+    keep = np.flatnonzero((lbx != 0.0) | (ubx != 0.0))
+    A = np.ascontiguousarray(M["a"][:, keep])
+    bu = np.minimum(np.concatenate([ubx[keep], M["uba"]]), DAQP_INF)
+    bl = np.maximum(np.concatenate([lbx[keep], M["lba"]]), -DAQP_INF)
+    sense = np.where(bu == bl, DAQP_EQUALITY, 0).astype(np.intc)
+    H = np.ascontiguousarray(M["h"][np.ix_(keep, keep)])
+    y, _, flag, _ = daqp.solve(H, np.ascontiguousarray(M["g"][keep]), A, bu, bl, sense,
+                               **DAQP_OPTIONS, iter_limit=3 * keep.size + 50)
+    x = np.zeros(len(lbx))
+    x[keep] = y
+    return x, flag == 1, f"daqp exit flag {flag}"
+
+
+def _solve_conic(M: dict[str, Vec], solver: str) -> tuple[Vec, bool, str]:
+    """A casadi conic plugin on the dense problem (the fallback)."""
     nx, na = M["a"].shape[1], M["a"].shape[0]
     key = (nx, na, solver)
     fun = _SOLVERS.get(key)
@@ -273,9 +295,20 @@ def solve(P: JointWindowProblem, solver: str = "daqp") -> JointWindowResult:
                                                 "a": cs.Sparsity.dense(na, nx)}, opts)
         _SOLVERS[key] = fun
     out = fun(**{k: cs.DM(v) for k, v in M.items()})
-    x = polish(M, np.asarray(out["x"]).ravel())
-    status = str(fun.stats().get("return_status", ""))
-    ok = bool(fun.stats().get("success", False))
+    stats = fun.stats()
+    return (np.asarray(out["x"]).ravel(), bool(stats.get("success", False)),
+            str(stats.get("return_status", "")))
+
+
+def solve(P: JointWindowProblem, solver: str = "daqp") -> JointWindowResult:
+    """Solve the window; `success` only if the solver succeeded and every object's
+    Newton–Euler rows hold to `ACCEPT_RTOL` relative to 1 + max|b|."""
+    M = assemble(P)
+    if solver == "daqp":
+        x, ok, status = _solve_daqp(M)
+    else:
+        x, ok, status = _solve_conic(M, solver)
+    x = polish(M, x)
     m, n, J, n_obj = P.F.shape[0], P.n, len(P.joints), P.R.shape[0]
     per = 4 * m + JOINT_VARIABLES * J
     X = x.reshape(n, per)
