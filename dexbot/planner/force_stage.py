@@ -80,7 +80,7 @@ class ForceStage:
             fp.base_motion = self.wrist.motion
         return fp
 
-    def plan_once(self, k: int, contacts: list[Contact], q: Vec) -> ForcePlan:
+    def plan_once(self, k: int, contacts: list[Contact], q: Vec | None) -> ForcePlan:
         """One window with the current applied forces as the anchor of Eq. 3; falls back to the
         second QP solver when the first fails without the window being infeasible."""
         fps = self.force_planners()
@@ -103,7 +103,7 @@ class ForceStage:
         self.applied = applied
         return plan
 
-    def plan(self, k: int, contacts: list[Contact], q: Vec) -> tuple[ForcePlan, int]:
+    def plan(self, k: int, contacts: list[Contact], q: Vec | None) -> tuple[ForcePlan, int]:
         """Plan frame k's window. A sliding contact can push only along n + μ d (§4.1); if the
         window cannot be balanced that way, kinetic friction is not what the grasp needs, so the
         sliding contacts stick again (static pyramids) and the window is planned once more.

@@ -117,7 +117,9 @@ class HandsAdder(ContactAdder):
         self._contacts: list[Contact] = []
 
     def candidate(self, source: Contact, excluded: set[str], poses: Poses, frame: int, k: int,
-                  established: int) -> Contact | None:
+                  established: int, hand: Hand | None = None) -> Contact | None:
+        """As `ContactAdder.candidate`, on the hand of `source` (its role) with that hand's
+        poses and its links in contact; `excluded`, `poses` and `hand` are replaced so."""
         role = role_of(source.id)
         mine = {c.link for c in self._contacts if role_of(c.id) == role}
         c = super().candidate(source, mine, self.poses_of(role), frame, k, established,
@@ -258,8 +260,8 @@ class MultiPlanner:
                           for c in detect_contacts(r.hand, r.task)]
             r.n_initial = len(r.contacts)
             r.cache.reset_warm_starts()
-            r.synthesis = SynthesisStage(r.book, _HandForces(forces, self.runs, r.role),
-                                         r.cache, opt)  # type: ignore[arg-type]
+            r.synthesis = SynthesisStage(r.book, _HandForces(  # type: ignore[arg-type]
+                forces, self.runs, r.role), r.cache, opt)
         t0 = time.perf_counter()
         plan0 = forces.plan_once(0, [c for r in self.runs for c in r.contacts], None)
         force_t0 = time.perf_counter() - t0

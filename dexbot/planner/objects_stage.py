@@ -72,20 +72,20 @@ class ObjectsForceStage:
         self.joints = tuple(
             WindowJoint(names.index(j.parent), names.index(j.child), j.axis, j.point_m,
                         j.friction_torque_Nm) for j in task.joints)
-        times = task.frame_time_s(np.arange(count))
+        times = task.frame_time_s(np.arange(count, dtype=float))
         self.rates = np.array([j.angle.values(times)[1] for j in task.joints]).reshape(
             len(task.joints), count)
         self.applied: dict[str, Vec] = {}
         self.joint_wrench: dict[int, Vec] = {}
         self.fallbacks = 0
 
-    def _index(self, frames: Vec) -> Vec:
-        return np.minimum(frames, len(self.b[0]) - 1)
+    def _index(self, frames: NDArray[np.int64]) -> NDArray[np.int64]:
+        return np.minimum(frames, len(self.b[0]) - 1).astype(np.int64)
 
     def problem(self, k: int, contacts: list[Contact]) -> JointWindowProblem:
         """The window problem of frames k .. k+n-1 with these hand contacts."""
         n, m = self.n, len(contacts)
-        idx = self._index(np.arange(k, k + n))
+        idx = self._index(np.arange(k, k + n, dtype=np.int64))
         F = np.zeros((m, n, 3, 4))
         free = np.zeros((m, n, 4))
         static = np.zeros((m, n))

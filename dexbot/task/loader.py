@@ -790,12 +790,12 @@ def _joints(r: Reader, raw: Any, objects: tuple[ObjectSpec, ...]
     pending = [x for x in joints]
     while pending:
         x = next(x for x in pending if x.parent not in [y.child for y in pending])
-        parent, child = done[x.parent], done[x.child]
-        Rp = parent.pose.rotation
-        c0 = Rp.T @ (np.asarray(child.pose.position_m) - np.asarray(parent.pose.position_m))
-        traj = JointedTrajectory(parent.trajectory, x.axis, x.point_m,
-                                 (c0, Rp.T @ child.pose.rotation), x.angle)
-        done[x.child] = dataclasses.replace(child, trajectory=traj)
+        p_spec, c_spec = done[x.parent], done[x.child]
+        Rp = p_spec.pose.rotation
+        c0 = Rp.T @ (np.asarray(c_spec.pose.position_m) - np.asarray(p_spec.pose.position_m))
+        traj = JointedTrajectory(p_spec.trajectory, x.axis, x.point_m,
+                                 (c0, Rp.T @ c_spec.pose.rotation), x.angle)
+        done[x.child] = dataclasses.replace(c_spec, trajectory=traj)
         pending.remove(x)
     return tuple(joints), tuple(done[o.name] for o in objects)
 
