@@ -35,12 +35,19 @@ def test_readme_lists_every_task() -> None:
 def test_every_task_loads_and_its_grasp_touches(path) -> None:
     task = load_task(path)
     assert task.n_frames >= 2
-    contacts = detect_contacts(Hand.load(task.hand.name), task)
-    assert contacts, "a bundled grasp must touch its object"
-    for c in contacts:
-        assert abs(c.gap_m) <= task.planner.contact_tolerance_m
-        assert np.isclose(np.linalg.norm(c.normal), 1.0)
-        assert abs(c.normal @ c.tangent) < 1e-12
+    for role in task.roles:  # every hand's grasp touches one of the objects
+        hand = Hand.load(task.hand_setup(role).name)
+        contacts = []
+        for name in task.object_names:
+            try:
+                contacts += detect_contacts(hand, task.for_hand(role, name))
+            except TaskError as exc:
+                assert "touches nothing" in str(exc) and len(task.objects) > 1, exc
+        assert contacts, f"a bundled grasp must touch its object ({role})"
+        for c in contacts:
+            assert abs(c.gap_m) <= task.planner.contact_tolerance_m
+            assert np.isclose(np.linalg.norm(c.normal), 1.0)
+            assert abs(c.normal @ c.tangent) < 1e-12
 
 
 def test_lift_box_grasp_is_a_tripod_above_the_centre_of_mass(leap_hand) -> None:
