@@ -281,6 +281,25 @@ def test_the_wrist_hand_is_the_leap_hand_composed_by_reference(leap_hand):
             assert np.allclose(a, b, atol=1e-12)
 
 
+def test_a_composed_hands_digest_is_its_sources_not_its_checkout(tmp_path):
+    """The same composed hand in two folders has one digest (the composed URDF names absolute
+    paths; the digest reads the sources), and an edit of the attached URDF changes it."""
+    import shutil
+
+    from dexbot.paths import hardware_dir
+    from dexbot.robot import Hand
+
+    digests = []
+    for name in ("a", "b"):
+        for hand in ("leap_wrist", "leap_hand"):
+            shutil.copytree(hardware_dir() / hand, tmp_path / name / hand)
+        digests.append(Hand.load(tmp_path / name / "leap_wrist").description_digest)
+    assert digests[0] == digests[1] == Hand.load("leap_wrist").description_digest
+    leap = tmp_path / "b" / "leap_hand" / "leap_hand.urdf"
+    leap.write_text(leap.read_text().replace('<robot name="', '<robot name="x', 1))
+    assert Hand.load(tmp_path / "b" / "leap_wrist").description_digest != digests[0]
+
+
 def test_a_bad_attachment_is_an_error_naming_it(tmp_path):
     from dexbot.errors import HandDescriptionError
     from dexbot.paths import hardware_dir

@@ -128,7 +128,11 @@ class Hand:
         plan for another hand or for a description changed since (limits, IDs, gains). The
         collision meshes count too (they give contact surfaces); visual meshes do not."""
         h = hashlib.sha256()
-        files = [("urdf", self.urdf.path), ("servo_map", self.servo_map.path)]
+        # a composed hand counts its source URDFs, not the composed file (it names absolute
+        # paths, so the same hand in two checkouts would differ)
+        sources = self.servo_map.source_urdfs if self.servo_map.attach else (self.urdf.path,)
+        files = [("urdf" if i == 0 else f"attach:{i}", p) for i, p in enumerate(sources)]
+        files.append(("servo_map", self.servo_map.path))
         files += [(f"mesh:{name}", self.urdf.mesh_path(name))
                   for names in self.urdf.collision_meshes.values() for name in names]
         for label, path in files:

@@ -129,6 +129,11 @@ class ServoMap:
         return p if p.is_absolute() else self.path.parent / p
 
     @property
+    def source_urdfs(self) -> tuple[Path, ...]:
+        """The URDF files the hand is made of: `urdf`, then each attached one, as written."""
+        return (self._path(self.urdf), *(self._path(a.urdf) for a in self.attach))
+
+    @property
     def urdf_path(self) -> Path:
         """The URDF: `urdf` relative to the servo map's folder (or absolute); with `attach`,
         the URDF composed of it and the attached ones (`dexbot.robot.compose`)."""
