@@ -141,3 +141,63 @@ def test_the_shared_clock_advances_once_every_player_has_asked():
     assert done.is_set() and steps == [0.002] * 3
     b(0.002)  # alone now: steps at once
     assert steps == [0.002] * 4
+
+
+def test_dexbot_validate_reports_per_object_and_per_hand(task, hands, tmp_path, capsys):
+    from dexbot.cli import main
+    from dexbot.trajectory import load_plan
+
+    path = still_plan(task, hands).save(tmp_path / "still.npz")
+    assert load_plan(path).roles == ("right", "left")
+    rc = main(["validate", str(path), "--hold", "0.1", "--compare", "--json",
+               str(tmp_path / "m.json")])
+    out = capsys.readouterr().out.strip().splitlines()
+    assert rc == 0
+    text = "\n".join(out)
+    for word in ("object box:", "object bottle:", "object lid:", "hand right (leap_hand):",
+                 "hand left (leap_hand_left):", "joint thread (lid on bottle)",
+                 "in-process servo model", "| positions only | lid |"):
+        assert word in text, word
+    assert out[-1].startswith("max_pos_err_mm=") and out[-1].endswith("dropped=0")
+    import json
+
+    metrics = json.loads((tmp_path / "m.json").read_text())
+    assert [m["run"] for m in metrics] == ["torque", "positions only"]
+    assert set(metrics[0]["objects"]) == {"box", "bottle", "lid"}
+    assert metrics[0]["hands"]["left"]["hand"] == "leap_hand_left"
+
+
+def test_dexbot_demo_of_a_plan_of_two_hands_reports_both(task, hands, tmp_path, capsys):
+    from PIL import Image
+
+    from dexbot.cli import main
+
+    path = still_plan(task, hands).save(tmp_path / "still.npz")
+    out = tmp_path / "report"
+    rc = main(["demo", "--task", str(TASK), "--plan", str(path), "--out", str(out),
+               "--video-frames", "4"])
+    text = capsys.readouterr().out
+    assert rc == 0
+    for word in ("object box", "object lid", "hand right", "hand left", "joint thread"):
+        assert word in text, word
+    for role in ("right", "left"):
+        for name in ("joint_angles", "torques", "contact_forces", "tracking_error"):
+            assert (out / f"{name}_{role}.png").stat().st_size > 0
+    assert (out / "object_error.png").is_file() and (out / "plan.mp4").stat().st_size > 0
+    summary = (out / "summary.md").read_text()
+    assert "hand left" in summary and "object bottle" in summary
+    # the frames show both hands: the pixels of a still differ from the table's colour on
+    # both halves of the picture where the hands stand (left and right of the image centre)
+    still = sorted((out / "frames").glob("*.png"))[0]
+    img = np.asarray(Image.open(still).convert("RGB"), dtype=float)
+    grey = (np.abs(img[..., 0] - img[..., 1]) < 12) & (np.abs(img[..., 1] - img[..., 2]) < 12) \
+        & (img[..., 0] > 90)  # the hands' grey links
+    w = img.shape[1]
+    assert grey[:, : w // 2].sum() > 2000 and grey[:, w // 2:].sum() > 2000
+
+
+def test_demo_plans_one_hand_only_and_says_so(tmp_path):
+    from dexbot.cli.demo import DemoError, plan
+
+    with pytest.raises(DemoError, match=r"has 2 hands \['right', 'left'\]: .* --plan"):
+        plan(str(TASK), None, None, tmp_path)

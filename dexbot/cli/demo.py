@@ -38,6 +38,11 @@ from dexbot.report.plots import (
     plot_torques,
 )
 from dexbot.robot.hand import DEFAULT_HAND
+from dexbot.validation.multi import (
+    MultiValidationResult,
+    load_multi_for_validation,
+    validate_multi,
+)
 from dexbot.validation.validate import (
     ValidationOptions,
     ValidationResult,
@@ -70,6 +75,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--frames", type=int, default=None, help="plan only the first N frames (default: all)"
     )
+    parser.add_argument(
+        "--plan", type=Path, default=None,
+        help="use this plan (of --task) instead of planning; e.g. a plan of several hands",
+    )
     parser.add_argument("--no-play", action="store_true", help="skip `dexbot play --sim`")
     parser.add_argument(
         "--video-frames", type=int, default=VIDEO_FRAMES, help=f"default {VIDEO_FRAMES}"
@@ -89,6 +98,11 @@ def plan(task_name: str, hand_name: str | None, frames: int | None, out: Path) -
     from dexbot.task.loader import load_task
 
     task = load_task(task_name)
+    if len(task.hands) > 1:
+        raise DemoError(
+            f"task {task.name!r} has {len(task.hands)} hands {list(task.roles)}: this demo "
+            "plans one hand; plan the task with `dexbot plan` and pass the plan with --plan"
+        )
     hand = Hand.load(hand_name or task.hand.name)
     options = PlanOptions(max_frames=frames)
     t0 = time.perf_counter()
@@ -226,8 +240,15 @@ def run(args: argparse.Namespace) -> int:
     t_all = time.perf_counter()
 
     t0 = _step(f"1/4 plan {args.task}")
-    plan_path = plan(args.task, args.hand, args.frames, out)
+    if args.plan is not None:
+        plan_path = args.plan
+        print(f"using the plan {plan_path} (not planned here)")
+    else:
+        plan_path = plan(args.task, args.hand, args.frames, out)
     timings["plan"] = time.perf_counter() - t0
+    multi = load_multi_for_validation(plan_path)
+    if multi is not None:
+        return run_multi(args, plan_path, multi, out, timings, t_all)
 
     t0 = _step("2/4 validate in MuJoCo (driver → lock-step mock bus)")
     traj, hand, task = load_for_validation(plan_path)
@@ -289,4 +310,87 @@ def run(args: argparse.Namespace) -> int:
             f"`dexbot play --sim` ended with exit status {rc}: "
             f"{play_info['outcome'] if play_info else 'no outcome'}; the report was written"
         )
+    return 0
+
+
+def multi_summary_table(task: str, plan_path: Path, results: list[MultiValidationResult],
+                        timings: dict[str, float]) -> str:
+    """The demo's table for a plan of several hands: the plan, then per run each object's and
+    each hand's figures."""
+    from dexbot.trajectory import load_plan
+
+    plan = load_plan(plan_path)
+    rows: list[list[object]] = [
+        ["task", task],
+        ["plan", f"{plan.n_frames} frames, {plan.t[-1] - plan.t[0]:.2f} s; hands "
+                 f"{', '.join(plan.roles)}; objects {', '.join(plan.object_names)}"],
+    ]
+    for r in results:
+        m = r.metrics()
+        for name, o in m["objects"].items():
+            rows.append([f"validation, {m['run']}, object {name}",
+                         f"max position error {o['max_pos_err_mm']:.2f} mm, max orientation "
+                         f"error {o['max_rot_err_deg']:.2f}°, dropped {o['dropped']}"])
+        for role, h in m["hands"].items():
+            rows.append([f"validation, {m['run']}, hand {role}",
+                         f"{h['hand']}: playback {h['playback']}, max joint error "
+                         f"{h['max_joint_err_rad']:.3f} rad, peak current "
+                         f"{h['peak_current_ratio']:.2f} × limit"])
+        for name, j in m["joints"].items():
+            if j["final_angle_deg"] is not None:
+                rows.append([f"validation, {m['run']}, joint {name}",
+                             f"{j['child']} on {j['parent']} turned {j['final_angle_deg']:.1f}° "
+                             f"(planned {j['planned_final_angle_deg']:.1f}°)"])
+        rows.append([f"validation, {m['run']}", "targets " + ("met" if m["targets_met"]
+                                                              else "missed")
+                     + " (5 mm, 5°, not dropped, per object)"])
+    rows.append(["play", "not run: `dexbot play` of several hands takes one --port role=DEV "
+                         "per hand (docs/driver.md)"])
+    rows.append(["time", ", ".join(f"{k} {v:.1f} s" for k, v in timings.items())])
+    return markdown_table(["", "result"], rows)
+
+
+def run_multi(args: argparse.Namespace, plan_path: Path,
+              multi: tuple[Any, Any, Any], out: Path, timings: dict[str, float],
+              t_all: float) -> int:
+    """Steps 2-4 of the demo for a plan of several hands or objects: validate in one scene
+    with every hand (per object and per hand), then the report (every hand's plots, the
+    objects' errors, frames and video showing every hand). Playback on the mock bus of several
+    hands is `dexbot play`'s (one port per hand), not run here."""
+    from dexbot.report.multi import multi_plots
+    from dexbot.report.render import render_plan
+
+    plan_obj, hands, task = multi
+    t0 = _step("2/4 validate in MuJoCo (every hand's driver → its servo model, one scene)")
+    results = []
+    for torque in (True, False):
+        r = validate_multi(plan_obj, hands, task,
+                           ValidationOptions(bus="inprocess", torque=torque), str(plan_path))
+        results.append(r)
+        for line in r.lines()[2:]:
+            print(f"{r.options.label}: {line.strip()}")
+    (out / "validation.json").write_text(
+        json.dumps([r.metrics() for r in results], indent=2) + "\n")
+    (out / "validation.txt").write_text("\n".join([*results[0].lines(),
+                                                    results[0].last_line()]))
+    timings["validate"] = time.perf_counter() - t0
+    _step("3/4 play: skipped (several hands: `dexbot play PLAN --port right=DEV --port "
+          "left=DEV`)")
+    t0 = _step("4/4 report: plots, frames, video")
+    plots = multi_plots(plan_obj, results, out, ReadbackLimits().tracking_error_rad)
+    width, height = VIDEO_SIZE
+    rendered = render_plan(plan_path, out, frames=args.video_frames, width=width,
+                           height=height, stills=STILLS)
+    timings["report"] = time.perf_counter() - t0
+    timings["total"] = time.perf_counter() - t_all
+    table = multi_summary_table(task.name, plan_path, results, timings)
+    files = [*plots, rendered.video, *rendered.stills]
+    listing = "\n".join(f"- [{p.relative_to(out)}]({p.relative_to(out)})" for p in files)
+    (out / "summary.md").write_text(
+        f"# dexbot demo: {task.name}\n\n{table}\n\n"
+        f"Video: {rendered.frames} frames, {rendered.width}×{rendered.height}, "
+        f"{rendered.fps:.1f} frames/s.\n\n{listing}\n")
+    print(table)
+    print(f"report: {out}/ (summary.md, {len(plots)} plots, {len(rendered.stills)} frames, "
+          "plan.mp4, validation.json)")
     return 0

@@ -6,7 +6,9 @@ task's object as a free body; see `dexbot.validation.validate` for what is measu
 `dropped` and `slipped` are defined. `--compare` also runs the plan as positions only (u = 0)
 and prints both. The last line is
 `max_pos_err_mm=<number> max_rot_err_deg=<number> dropped=<0|1>` (of the run with torques).
-Exit status 0 when the targets are met, 1 when they are missed, 2 on an error (a plan the
+A plan of several hands or objects (format_version 2) is validated in one scene with every
+hand (`dexbot.validation.multi`) and reported per object and per hand. Exit status 0 when the
+targets are met, 1 when they are missed, 2 on an error (a plan the
 driver refuses, a missing task). A refused plan is reported in full on stderr: the summary,
 then one line per violation (and warning).
 """
@@ -17,12 +19,19 @@ import argparse
 import json
 import math
 import sys
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 from dexbot.bus.base import TorqueMode
 from dexbot.driver.safety import TrajectoryRefusedError
 from dexbot.errors import DexbotError
 from dexbot.report.plots import markdown_table
+from dexbot.validation.multi import (
+    MultiValidationResult,
+    load_multi_for_validation,
+    validate_multi,
+)
 from dexbot.validation.validate import (
     BUSES,
     DEFAULT_RATE_HZ,
@@ -149,26 +158,53 @@ def refused(exc: TrajectoryRefusedError) -> int:
 def run(args: argparse.Namespace) -> int:
     if args.positions_only and args.compare:
         raise DexbotError("--positions-only and --compare: expected at most one of them")
-    traj, hand, task = load_for_validation(args.trajectory)
+    source = str(args.trajectory)
+    multi = load_multi_for_validation(args.trajectory)
+    if multi is not None:  # several hands or objects: per object and per hand
+        plan, hands, task = multi
+
+        def one(torque: bool) -> Any:
+            return validate_multi(plan, hands, task, options_from(args, torque), source)
+
+        return _run_and_report(args, one, multi_comparison_table)
+    traj, hand, one_task = load_for_validation(args.trajectory)
+
+    def single(torque: bool) -> Any:
+        return validate(traj, hand, one_task, options_from(args, torque=torque), source)
+
+    return _run_and_report(args, single, comparison_table)
+
+
+def _run_and_report(args: argparse.Namespace, one: Callable[[bool], Any],
+                    table: Callable[[list[Any]], str]) -> int:
+    """The run with torques (or positions only), and positions only with --compare; the
+    report, the comparison table, the JSON, the last line; the exit status."""
     try:
-        main = validate(
-            traj, hand, task, options_from(args, torque=not args.positions_only),
-            str(args.trajectory),
-        )
+        main = one(not args.positions_only)
         results = [main]
         if args.compare:
-            results.append(
-                validate(traj, hand, task, options_from(args, False), str(args.trajectory))
-            )
+            results.append(one(False))
     except TrajectoryRefusedError as exc:
         return refused(exc)
     for line in main.lines():
         print(line)
     if args.compare:
         print()
-        print(comparison_table(results))
+        print(table(results))
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps([r.metrics() for r in results], indent=2) + "\n")
     print(main.last_line())
     return 0 if main.targets_met else 1
+
+
+def multi_comparison_table(results: list[MultiValidationResult]) -> str:
+    """One row per run and object: its errors and drop, and the run's outcome."""
+    rows = []
+    for r in results:
+        for name, o in r.objects.items():
+            rows.append([r.options.label, name, f"{1e3 * o.max_pos_err_m:.2f}",
+                         f"{math.degrees(o.max_rot_err_rad):.2f}", int(o.dropped),
+                         "met" if r.targets_met else "missed"])
+    return markdown_table(
+        ["run", "object", "max pos err [mm]", "max rot err [°]", "dropped", "targets"], rows)

@@ -124,14 +124,23 @@ def _render(
     stills: int,
     in_process: bool,
 ) -> RenderOutput:
-    from dexbot.report.replay import PlanScene, draw_contacts
-    from dexbot.trajectory import Trajectory
+    from dexbot.report.replay import MultiPlanScene, PlanScene, draw_contacts
+    from dexbot.trajectory import FORMAT_VERSION_MULTI, Trajectory, load_plan
 
-    traj = Trajectory.load(traj_path)
-    scene = PlanScene.for_trajectory(traj, traj_path)
+    plan = load_plan(traj_path)
+    scene: PlanScene | MultiPlanScene
+    if plan.header.get("format_version") == FORMAT_VERSION_MULTI:  # several hands / objects
+        scene = MultiPlanScene.for_plan(plan, traj_path)
+        t = plan.t
+        forces = np.concatenate([np.linalg.norm(h.contacts.force, axis=1)
+                                 for h in plan.hands.values()])
+    else:
+        traj = Trajectory.load(traj_path)
+        scene = PlanScene.for_trajectory(traj, traj_path)
+        t = traj.t
+        forces = np.linalg.norm(traj.contacts.force, axis=1)
     scene.style_for_pictures()
-    idx = frame_indices(traj.n_frames, frames)
-    forces = np.linalg.norm(traj.contacts.force, axis=1)
+    idx = frame_indices(len(t), frames)
     scale = ARROW_LENGTH_M / float(forces.max()) if forces.size and forces.max() > 0 else 0.01
 
     def decorate(scn: object, data: object, k: int) -> None:
@@ -140,8 +149,8 @@ def _render(
     images = render_frames(
         scene.model, scene.set_frame, idx, width, height, best_camera(scene), decorate=decorate
     )
-    images = [stamp_time(img, float(traj.t[k])) for img, k in zip(images, idx, strict=True)]
-    duration = float(traj.t[-1] - traj.t[0])
+    images = [stamp_time(img, float(t[k])) for img, k in zip(images, idx, strict=True)]
+    duration = float(t[-1] - t[0])
     fps = len(images) / duration if duration > 0 else 10.0
     video = write_video(images, Path(out_dir) / "plan.mp4", fps)
     still_paths = []
@@ -169,8 +178,9 @@ def stamp_time(image: NDArray[np.uint8], t_s: float) -> NDArray[np.uint8]:
 
 
 def framing(scene: object) -> tuple[NDArray[np.float64], float]:
-    """(look-at point [m], camera distance [m]) that frame the whole hand and the object at
-    frame 0: the centre of their geoms' bounding box, and CAMERA_FRAMING × its diagonal."""
+    """(look-at point [m], camera distance [m]) that frame the whole hand (every hand) and the
+    object(s) at frame 0: the centre of their geoms' bounding box, and CAMERA_FRAMING × its
+    diagonal."""
     import mujoco
 
     m = scene.model  # type: ignore[attr-defined]
@@ -197,9 +207,9 @@ def best_camera(scene: object) -> dict[str, object]:
     (`framing`)."""
     import mujoco
 
-    from dexbot.report.replay import PlanScene
+    from dexbot.report.replay import MultiPlanScene, PlanScene
 
-    if not isinstance(scene, PlanScene):
+    if not isinstance(scene, (PlanScene, MultiPlanScene)):
         raise ReportError(f"best_camera: expected a PlanScene, found {type(scene).__name__}")
     base = scene.camera()
     lookat, distance = framing(scene)
@@ -207,12 +217,18 @@ def best_camera(scene: object) -> dict[str, object]:
     if scene.task is None:
         return base
     m = scene.model
-    obj = m.body(scene.task.object.name).id
-    links = {m.body(str(name)).id for name in np.unique(scene.traj.contacts.link)}
+    if isinstance(scene, MultiPlanScene):  # every object, every hand's contact links
+        objs = {m.body(n).id for n in scene.plan.objects
+                if mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, n) >= 0}
+        links = {m.body(f"{r}/{name}").id for r, tr in scene.plan.hands.items()
+                 for name in np.unique(tr.contacts.link)}
+    else:
+        objs = {m.body(scene.task.object.name).id}
+        links = {m.body(str(name)).id for name in np.unique(scene.traj.contacts.link)}
     geoms = [
         g
         for g in range(m.ngeom)
-        if _root_body(m, int(m.geom_bodyid[g])) == obj or int(m.geom_bodyid[g]) in links
+        if _root_body(m, int(m.geom_bodyid[g])) in objs or int(m.geom_bodyid[g]) in links
     ]
     data = mujoco.MjData(m)
     scene.set_frame(data, 0)

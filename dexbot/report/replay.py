@@ -124,7 +124,7 @@ def has_display() -> bool:
 
 def draw_contacts(
     scn: mujoco.MjvScene,
-    scene: PlanScene,
+    scene: PlanScene | MultiPlanScene,
     data: mujoco.MjData,
     k: int,
     reset: bool = True,
@@ -159,3 +159,133 @@ def draw_contacts(
         )
         mujoco.mjv_connector(scn.geoms[scn.ngeom], mujoco.mjtGeom.mjGEOM_ARROW, width_m, x, tip)
         scn.ngeom += 1
+
+
+@dataclass
+class MultiPlanScene:
+    """A compiled scene of a plan of several hands and objects (`MultiPlan`), posed frame by
+    frame: each hand at its q[k] (its base at its planned wrist pose when it moves, else at the
+    task's base), each free object at its planned pose, a joint's child at the planned angle
+    relative to its parent (kinematics only)."""
+
+    plan: Any  # dexbot.trajectory.MultiPlan
+    hands: dict[str, Hand]
+    task: Any
+    model: mujoco.MjModel
+    joint_angles: dict[str, FloatArray]  # per joint, its planned angle per frame [rad]
+
+    @classmethod
+    def for_plan(cls, plan: Any, path: Path | None = None) -> MultiPlanScene:
+        from scipy.spatial.transform import Rotation
+
+        from dexbot.sim.scene import SceneHand, SceneJoint, SceneObject, build_multi_scene
+
+        hands = {r: Hand.load(t.header.get("hand_folder") or t.header.get("hand", "leap_hand"))
+                 for r, t in plan.hands.items()}
+        for role, hand in hands.items():
+            if list(hand.joint_names) != list(plan.hands[role].joint_names):
+                raise TrajectoryError(
+                    f"hand {role}: the plan's joints {plan.hands[role].joint_names} are not "
+                    f"those of hand {hand.name} {hand.joint_names}")
+        task = task_from_plan_header(plan.header, path)
+        bases = {}
+        if task is not None:
+            bases = {h.role: (tuple(h.base.position_m), tuple(h.base.quat_wxyz))
+                     for h in task.hands if h.role in hands}
+        scene_hands = [SceneHand(r, hands[r], *bases.get(r, ((0.0, 0.0, 0.1), (1.0, 0, 0, 0))),
+                                 base_free=plan.hands[r].moving_base) for r in plan.roles]
+        objects, joints = [], []
+        angles: dict[str, FloatArray] = {}
+        if task is not None:
+            for spec in task.objects:
+                if spec.name not in plan.objects:
+                    continue
+                track = plan.objects[spec.name]
+                kind, size = spec.shape.mujoco_geom
+                objects.append(SceneObject(
+                    name=spec.name, shape=kind, size=size, mass_kg=spec.mass_kg,
+                    pos=tuple(float(v) for v in track.pos[0]),  # type: ignore[arg-type]
+                    quat_wxyz=tuple(float(v) for v in track.quat[0])))  # type: ignore[arg-type]
+            for j in task.joints:
+                if j.parent not in plan.objects or j.child not in plan.objects:
+                    continue
+                joints.append(SceneJoint(j.name, j.parent, j.child,
+                                         tuple(float(v) for v in j.axis),  # type: ignore[arg-type]
+                                         tuple(float(v) for v in j.point_m),  # type: ignore[arg-type]
+                                         float(j.friction_torque_Nm)))
+                rot = {n: Rotation.from_quat(plan.objects[n].quat[:, [1, 2, 3, 0]])
+                       for n in (j.parent, j.child)}
+                rel = rot[j.parent].inv() * rot[j.child]
+                angles[j.name] = (rel * rel[0].inv()).as_rotvec() @ np.asarray(j.axis, float)
+        model = build_multi_scene(scene_hands, objects, joints).compile()
+        return cls(plan=plan, hands=hands, task=task, model=model, joint_angles=angles)
+
+    @functools.cached_property
+    def _indices(self) -> dict[str, NDArray[np.int64]]:
+        return {r: hand_indices(self.model, h, f"{r}/")[0] for r, h in self.hands.items()}
+
+    @functools.cached_property
+    def _free(self) -> dict[str, int]:
+        """qpos address of each free joint: hand bases (by role) and objects (by name)."""
+        out = {}
+        m = self.model
+        for j in range(m.njnt):
+            if m.jnt_type[j] == mujoco.mjtJoint.mjJNT_FREE:
+                out[m.body(int(m.jnt_bodyid[j])).name] = int(m.jnt_qposadr[j])
+        return out
+
+    def set_frame(self, data: mujoco.MjData, k: int) -> None:
+        """Pose every hand and object at plan frame k (call mj_forward after)."""
+        from dexbot.sim.scene import BASE_JOINT
+
+        m = self.model
+        for role, traj in self.plan.hands.items():
+            data.qpos[self._indices[role]] = traj.q[k]
+            if traj.moving_base and traj.wrist_pos is not None and traj.wrist_quat is not None:
+                adr = int(m.joint(f"{role}/{BASE_JOINT}").qposadr[0])
+                data.qpos[adr:adr + 3] = traj.wrist_pos[k]
+                data.qpos[adr + 3:adr + 7] = traj.wrist_quat[k]
+        for name, track in self.plan.objects.items():
+            adr = self._free.get(name)
+            if adr is not None:
+                data.qpos[adr:adr + 3] = track.pos[k]
+                data.qpos[adr + 3:adr + 7] = track.quat[k]
+        for name, angle in self.joint_angles.items():
+            data.qpos[int(m.joint(name).qposadr[0])] = angle[k]
+
+    def contact_points_world(
+        self, data: mujoco.MjData, k: int
+    ) -> list[tuple[FloatArray, FloatArray]]:
+        """(world point on the hand [m], world force on the object [N]) of every hand's
+        contacts at frame k."""
+        out = []
+        for role, traj in self.plan.hands.items():
+            c = traj.contacts
+            for row in np.flatnonzero(c.frame == k):
+                body = data.body(f"{role}/{c.link[row]}")
+                x = body.xpos + body.xmat.reshape(3, 3) @ c.h[row]
+                out.append((x.copy(), c.force[row].copy()))
+        return out
+
+    def style_for_pictures(self, object_alpha: float = 0.35) -> None:
+        """As `PlanScene.style_for_pictures`, every object translucent."""
+        light = self.model.vis.headlight
+        light.ambient[:] = 0.35
+        light.diffuse[:] = 0.7
+        m = self.model
+        bodies = {m.body(n).id for n in self.plan.objects if _has_body(m, n)}
+        for g in range(m.ngeom):
+            if int(m.geom_bodyid[g]) in bodies:
+                m.geom_rgba[g, 3] = object_alpha
+
+    def camera(self) -> dict[str, Any]:
+        """A free camera looking at the objects' centre at frame 0."""
+        if self.plan.objects:
+            lookat = np.mean([t.pos[0] for t in self.plan.objects.values()], axis=0)
+        else:
+            lookat = np.zeros(3)
+        return {"lookat": lookat, "distance": 0.6, "azimuth": 150.0, "elevation": -20.0}
+
+
+def _has_body(m: mujoco.MjModel, name: str) -> bool:
+    return mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, name) >= 0

@@ -32,6 +32,7 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import mujoco
@@ -60,7 +61,7 @@ from dexbot.sim.servo_command import MotorParams
 from dexbot.sim.servo_model import ServoBank
 from dexbot.sim.task_physics import OBJECT_PRIORITY, BaseDriver, PlanClock, descends
 from dexbot.task.model import Task
-from dexbot.trajectory import MultiPlan, Trajectory
+from dexbot.trajectory import FORMAT_VERSION_MULTI, MultiPlan, Trajectory
 from dexbot.validation.execution import servo_mode
 from dexbot.validation.result import (
     CAP_SATURATION,
@@ -728,3 +729,23 @@ def _result(source: str, task: Task, options: ValidationOptions, plan: MultiPlan
         source=source, task_name=str(task.name), options=options, objects=outcomes,
         hands=hand_out, joints=joint_out, plan_start_s=float(plan.t[0]),
         plan_end_s=float(plan.t[-1]), wall_s=wall, clipped_Nm=clipped, notes=notes)
+
+
+def load_multi_for_validation(path: Path) -> tuple[MultiPlan, dict[str, Hand], Task] | None:
+    """A plan of several hands or objects (format_version 2) with each role's hand (the one
+    its header names) and its task; None for a format_version 1 plan (`load_for_validation`)."""
+    from dexbot.task.loader import task_from_plan_header
+    from dexbot.trajectory import load_plan
+
+    plan = load_plan(path)
+    if plan.header.get("format_version") != FORMAT_VERSION_MULTI:
+        return None
+    hands = {role: Hand.load(traj.header.get("hand_folder") or traj.header.get("hand")
+                             or "leap_hand")
+             for role, traj in plan.hands.items()}
+    task = task_from_plan_header(plan.header, path)
+    if task is None:
+        raise TrajectoryError(
+            f"{path}: the plan names no task (header['task']); validation needs the task's "
+            "objects, friction and environment")
+    return plan, hands, task
