@@ -201,3 +201,22 @@ def test_demo_plans_one_hand_only_and_says_so(tmp_path):
 
     with pytest.raises(DemoError, match=r"has 2 hands \['right', 'left'\]: .* --plan"):
         plan(str(TASK), None, None, tmp_path)
+
+
+def test_a_moving_wrist_of_one_hand_is_driven_along_its_plan(task, hands):
+    """The left hand's base rises 3 cm over the plan (its wrist_pos; the right stays fixed):
+    its base is driven along it (BaseDriver on `left/hand_base_free`), the objects stay put."""
+    plan = still_plan(task, hands)
+    left = plan.hands["left"]
+    base = np.asarray(task.hand_setup("left").base.position_m, dtype=float)
+    s = np.linspace(0.0, 1.0, plan.n_frames)
+    smooth = 3 * s**2 - 2 * s**3
+    left.wrist_pos = base + np.outer(smooth, [0.0, 0.0, 0.03])
+    left.wrist_quat = np.tile(task.hand_setup("left").base.quat_wxyz, (plan.n_frames, 1))
+    assert left.moving_base and not plan.hands["right"].moving_base
+    result = validate_multi(plan, hands, task, OPTIONS, source="wrist")
+    h = result.hands["left"]
+    assert h.base_pos_err_m is not None and h.base_pos_err_m < 1e-3
+    assert result.hands["right"].base_pos_err_m is None
+    assert h.max_joint_err_rad < math.radians(2.0)
+    assert result.targets_met
