@@ -220,3 +220,20 @@ def test_a_moving_wrist_of_one_hand_is_driven_along_its_plan(task, hands):
     assert result.hands["right"].base_pos_err_m is None
     assert h.max_joint_err_rad < math.radians(2.0)
     assert result.targets_met
+
+
+def test_a_box_between_two_hands_without_grip_torques_is_dropped(hands):
+    """carry_box_two_hands at its grasp, each hand streaming only its gravity torques (no grip:
+    none of the contact forces a plan of the task would carry): the 250 g box, touched by both
+    tripods at the start, falls, and validation says dropped."""
+    from dexbot.task.loader import load_task as load
+
+    task = load("carry_box_two_hands")
+    plan = still_plan(task, hands)
+    plan.header = {"task": {"name": task.name}}
+    result = validate_multi(plan, hands, task, OPTIONS, source="no grip")
+    box = result.objects["box"]
+    assert box.touched[:50].any()  # the grasp touches it as it is released (0.1 s)
+    assert box.dropped and box.max_pos_err_m > 0.05  # it falls to the table
+    assert not result.targets_met and result.last_line().endswith("dropped=1")
+    assert all(h.completed for h in result.hands.values())  # the hands themselves are fine
