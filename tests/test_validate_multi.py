@@ -143,6 +143,7 @@ def test_the_shared_clock_advances_once_every_player_has_asked():
     assert steps == [0.002] * 4
 
 
+@pytest.mark.e2e  # the command end to end
 def test_dexbot_validate_reports_per_object_and_per_hand(task, hands, tmp_path, capsys):
     from dexbot.cli import main
     from dexbot.trajectory import load_plan
@@ -167,6 +168,7 @@ def test_dexbot_validate_reports_per_object_and_per_hand(task, hands, tmp_path, 
     assert metrics[0]["hands"]["left"]["hand"] == "leap_hand_left"
 
 
+@pytest.mark.e2e  # the command end to end
 def test_dexbot_demo_of_a_plan_of_two_hands_reports_both(task, hands, tmp_path, capsys):
     from PIL import Image
 
