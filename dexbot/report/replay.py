@@ -188,12 +188,14 @@ class MultiPlanScene:
                     f"hand {role}: the plan's joints {plan.hands[role].joint_names} are not "
                     f"those of hand {hand.name} {hand.joint_names}")
         task = task_from_plan_header(plan.header, path)
-        bases = {}
+        bases: dict[str, Any] = {}
         if task is not None:
-            bases = {h.role: (tuple(h.base.position_m), tuple(h.base.quat_wxyz))
-                     for h in task.hands if h.role in hands}
-        scene_hands = [SceneHand(r, hands[r], *bases.get(r, ((0.0, 0.0, 0.1), (1.0, 0, 0, 0))),
-                                 base_free=plan.hands[r].moving_base) for r in plan.roles]
+            bases = {h.role: h.base for h in task.hands if h.role in hands}
+        scene_hands = [
+            SceneHand(r, hands[r], bases[r].position_m, bases[r].quat_wxyz,
+                      base_free=plan.hands[r].moving_base) if r in bases
+            else SceneHand(r, hands[r], base_free=plan.hands[r].moving_base)
+            for r in plan.roles]
         objects, joints = [], []
         angles: dict[str, FloatArray] = {}
         if task is not None:
@@ -246,10 +248,10 @@ class MultiPlanScene:
                 data.qpos[adr:adr + 3] = traj.wrist_pos[k]
                 data.qpos[adr + 3:adr + 7] = traj.wrist_quat[k]
         for name, track in self.plan.objects.items():
-            adr = self._free.get(name)
-            if adr is not None:
-                data.qpos[adr:adr + 3] = track.pos[k]
-                data.qpos[adr + 3:adr + 7] = track.quat[k]
+            free = self._free.get(name)
+            if free is not None:
+                data.qpos[free:free + 3] = track.pos[k]
+                data.qpos[free + 3:free + 7] = track.quat[k]
         for name, angle in self.joint_angles.items():
             data.qpos[int(m.joint(name).qposadr[0])] = angle[k]
 

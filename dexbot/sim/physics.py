@@ -84,6 +84,7 @@ class HandServos:
             self.data.qpos[self.qpos_idx] = q0
         self.horn_ticks = _zeros(hand.n_joints)
         self.horn_velocity = _zeros(hand.n_joints)
+        self.steps = 0  # physics steps of the scene so far (kept by its SceneSimulation)
 
     @property
     def time(self) -> float:
@@ -209,9 +210,10 @@ class SceneSimulation:
             for s in servos:
                 s._apply(dt)
             mj_step(m, d)
+            self.steps += 1
             for s in servos:
                 s._update_horn()
-            self.steps += 1
+                s.steps = self.steps
             for hook in hooks:
                 hook()
 
@@ -257,10 +259,18 @@ class Simulation(SceneSimulation):
         """The servos' horn positions [ticks] (present, from the joints)."""
         return self.servos.horn_ticks
 
+    @horn_ticks.setter
+    def horn_ticks(self, value: FloatArray) -> None:
+        self.servos.horn_ticks = value
+
     @property
     def horn_velocity(self) -> FloatArray:
         """The servos' horn velocities [rad/s] (with the mounting's sign)."""
         return self.servos.horn_velocity
+
+    @horn_velocity.setter
+    def horn_velocity(self, value: FloatArray) -> None:
+        self.servos.horn_velocity = value
 
 
 def _zeros(n: int) -> FloatArray:

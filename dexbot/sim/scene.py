@@ -450,12 +450,12 @@ def _add_objects(
     while pending:  # parents before their children
         progressed = False
         for obj in list(pending):
-            joint = by_child.get(obj.name)
-            if joint is not None and joint.parent not in placed:
+            hinge = by_child.get(obj.name)
+            if hinge is not None and hinge.parent not in placed:
                 continue
             pending.remove(obj)
             progressed = True
-            if joint is None:
+            if hinge is None:
                 body = spec.worldbody.add_body(
                     name=obj.name, pos=np.asarray(obj.pos, float),
                     quat=np.asarray(obj.quat_wxyz, float)
@@ -463,7 +463,8 @@ def _add_objects(
                 if obj.free:
                     body.add_freejoint(name=f"{obj.name}_free")
             else:
-                body = _add_jointed_body(placed[joint.parent], known[joint.parent], obj, joint)
+                body = _add_jointed_body(placed[hinge.parent], known[hinge.parent], obj,
+                                         hinge)
             placed[obj.name] = body
             if obj.spring is not None:
                 _add_deformable_box(body, obj, obj.spring)

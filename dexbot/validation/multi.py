@@ -106,8 +106,8 @@ class MultiPhysics:
         for setup in task.hands:
             hand = hands[setup.role]
             task.check_hand(hand, setup.role)
-            scene_hands.append(SceneHand(setup.role, hand, tuple(setup.base.position_m),
-                                         tuple(setup.base.quat_wxyz),
+            scene_hands.append(SceneHand(setup.role, hand, setup.base.position_m,
+                                         setup.base.quat_wxyz,
                                          base_free=bool(moving.get(setup.role))))
             initial_q[setup.role] = task.grasp_vector(hand.joint_names, setup.role)
         objects = []
