@@ -198,11 +198,24 @@ def test_dexbot_demo_of_a_plan_of_two_hands_reports_both(task, hands, tmp_path, 
     assert grey[:, : w // 2].sum() > 2000 and grey[:, w // 2:].sum() > 2000
 
 
-def test_demo_plans_one_hand_only_and_says_so(tmp_path):
-    from dexbot.cli.demo import DemoError, plan
+@pytest.mark.e2e  # plans carry_box_two_hands (2 s), validates twice, renders
+def test_dexbot_demo_plans_and_validates_a_task_of_two_hands(tmp_path, capsys):
+    """The planner of several hands (dexbot.planner.multi) plans carry_box_two_hands; the demo
+    validates it: the box within the targets with the planned torques, dropped as positions
+    only (the planned grip is what holds it)."""
+    import json
 
-    with pytest.raises(DemoError, match=r"has 2 hands \['right', 'left'\]: .* --plan"):
-        plan(str(TASK), None, None, tmp_path)
+    from dexbot.cli import main
+
+    out = tmp_path / "report"
+    rc = main(["demo", "--task", "carry_box_two_hands", "--out", str(out), "--video-frames",
+               "2"])
+    capsys.readouterr()
+    assert rc == 0
+    torque, positions = json.loads((out / "validation.json").read_text())
+    assert torque["targets_met"] == 1 and torque["objects"]["box"]["dropped"] == 0
+    assert positions["objects"]["box"]["dropped"] == 1
+    assert (out / "joint_angles_left.png").is_file()
 
 
 def test_a_moving_wrist_of_one_hand_is_driven_along_its_plan(task, hands):
@@ -239,3 +252,24 @@ def test_a_box_between_two_hands_without_grip_torques_is_dropped(hands):
     assert box.dropped and box.max_pos_err_m > 0.05  # it falls to the table
     assert not result.targets_met and result.last_line().endswith("dropped=1")
     assert all(h.completed for h in result.hands.values())  # the hands themselves are fine
+
+
+@pytest.mark.e2e  # plans bottle_twist (~3 s) and validates it
+def test_the_planned_bottle_twist_turns_the_lid_at_least_90_degrees_in_simulation(hands):
+    """bottle_twist planned by the planner of several hands: in the one scene the left hand
+    holds the bottle, the right turns the lid on its friction hinge ≥ 90° relative to the
+    bottle, every object within 5 mm / 5° and not dropped."""
+    from dexbot.planner.loop import PlanOptions
+    from dexbot.planner.multi import MultiPlanner
+    from dexbot.planner.output import to_multi_plan
+    from dexbot.task.loader import load_task as load
+
+    task = load("bottle_twist")
+    options = PlanOptions()
+    result = MultiPlanner(task, hands, options).run()
+    plan = to_multi_plan(hands, task, result, options)
+    out = validate_multi(plan, hands, task, ValidationOptions(bus="inprocess"), "bottle")
+    assert out.targets_met, "\n".join(out.lines())
+    joint = out.joints["thread"]
+    assert math.degrees(joint.angle_rad[-1]) >= 90.0
+    assert abs(joint.angle_rad[-1] - joint.planned_rad[-1]) < math.radians(5)

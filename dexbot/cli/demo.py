@@ -98,11 +98,8 @@ def plan(task_name: str, hand_name: str | None, frames: int | None, out: Path) -
     from dexbot.task.loader import load_task
 
     task = load_task(task_name)
-    if len(task.hands) > 1:
-        raise DemoError(
-            f"task {task.name!r} has {len(task.hands)} hands {list(task.roles)}: this demo "
-            "plans one hand; plan the task with `dexbot plan` and pass the plan with --plan"
-        )
+    if task.several:
+        return plan_several(task, frames, out)
     hand = Hand.load(hand_name or task.hand.name)
     options = PlanOptions(max_frames=frames)
     t0 = time.perf_counter()
@@ -115,6 +112,29 @@ def plan(task_name: str, hand_name: str | None, frames: int | None, out: Path) -
         f"({traj.t[-1] - traj.t[0]:.2f} s at {task.planner.frame_rate_hz:g} Hz), "
         f"{s['contacts_initial']} contacts at the grasp, {s['contacts_added']} added, largest "
         f"residual {s['max_residual']:.1e}, in {time.perf_counter() - t0:.1f} s → {path}"
+    )
+    return path
+
+
+def plan_several(task: Any, frames: int | None, out: Path) -> Path:
+    """A task of several hands or objects planned into out/plan.npz (format_version 2) by the
+    planner of several hands (`dexbot.planner.multi`, what `dexbot plan` runs for it)."""
+    from dexbot.planner.loop import PlanOptions
+    from dexbot.planner.multi import MultiPlanner
+    from dexbot.planner.output import to_multi_plan
+    from dexbot.robot import Hand
+
+    hands = {h.role: Hand.load(h.name) for h in task.hands}
+    options = PlanOptions(max_frames=frames)
+    t0 = time.perf_counter()
+    result = MultiPlanner(task, hands, options).run()
+    plan_obj = to_multi_plan(hands, task, result, options)
+    path = plan_obj.save(out / "plan.npz")
+    print(
+        f"planned {task.name}: hands {', '.join(f'{r} ({h.name})' for r, h in hands.items())}, "
+        f"objects {', '.join(plan_obj.object_names)}: {plan_obj.n_frames} frames "
+        f"({plan_obj.t[-1] - plan_obj.t[0]:.2f} s at {task.planner.frame_rate_hz:g} Hz) in "
+        f"{time.perf_counter() - t0:.1f} s → {path}"
     )
     return path
 
