@@ -141,3 +141,135 @@ def test_the_shared_clock_advances_once_every_player_has_asked():
     assert done.is_set() and steps == [0.002] * 3
     b(0.002)  # alone now: steps at once
     assert steps == [0.002] * 4
+
+
+@pytest.mark.e2e  # the command end to end
+def test_dexbot_validate_reports_per_object_and_per_hand(task, hands, tmp_path, capsys):
+    from dexbot.cli import main
+    from dexbot.trajectory import load_plan
+
+    path = still_plan(task, hands).save(tmp_path / "still.npz")
+    assert load_plan(path).roles == ("right", "left")
+    rc = main(["validate", str(path), "--hold", "0.1", "--compare", "--json",
+               str(tmp_path / "m.json")])
+    out = capsys.readouterr().out.strip().splitlines()
+    assert rc == 0
+    text = "\n".join(out)
+    for word in ("object box:", "object bottle:", "object lid:", "hand right (leap_hand):",
+                 "hand left (leap_hand_left):", "joint thread (lid on bottle)",
+                 "in-process servo model", "| positions only | lid |"):
+        assert word in text, word
+    assert out[-1].startswith("max_pos_err_mm=") and out[-1].endswith("dropped=0")
+    import json
+
+    metrics = json.loads((tmp_path / "m.json").read_text())
+    assert [m["run"] for m in metrics] == ["torque", "positions only"]
+    assert set(metrics[0]["objects"]) == {"box", "bottle", "lid"}
+    assert metrics[0]["hands"]["left"]["hand"] == "leap_hand_left"
+
+
+@pytest.mark.e2e  # the command end to end
+def test_dexbot_demo_of_a_plan_of_two_hands_reports_both(task, hands, tmp_path, capsys):
+    from PIL import Image
+
+    from dexbot.cli import main
+
+    path = still_plan(task, hands).save(tmp_path / "still.npz")
+    out = tmp_path / "report"
+    rc = main(["demo", "--task", str(TASK), "--plan", str(path), "--out", str(out),
+               "--video-frames", "4"])
+    text = capsys.readouterr().out
+    assert rc == 0
+    for word in ("object box", "object lid", "hand right", "hand left", "joint thread"):
+        assert word in text, word
+    for role in ("right", "left"):
+        for name in ("joint_angles", "torques", "contact_forces", "tracking_error"):
+            assert (out / f"{name}_{role}.png").stat().st_size > 0
+    assert (out / "object_error.png").is_file() and (out / "plan.mp4").stat().st_size > 0
+    summary = (out / "summary.md").read_text()
+    assert "hand left" in summary and "object bottle" in summary
+    # the frames show both hands: the pixels of a still differ from the table's colour on
+    # both halves of the picture where the hands stand (left and right of the image centre)
+    still = sorted((out / "frames").glob("*.png"))[0]
+    img = np.asarray(Image.open(still).convert("RGB"), dtype=float)
+    grey = (np.abs(img[..., 0] - img[..., 1]) < 12) & (np.abs(img[..., 1] - img[..., 2]) < 12) \
+        & (img[..., 0] > 90)  # the hands' grey links
+    w = img.shape[1]
+    assert grey[:, : w // 2].sum() > 2000 and grey[:, w // 2:].sum() > 2000
+
+
+@pytest.mark.e2e  # plans carry_box_two_hands (2 s), validates twice, renders
+def test_dexbot_demo_plans_and_validates_a_task_of_two_hands(tmp_path, capsys):
+    """The planner of several hands (dexbot.planner.multi) plans carry_box_two_hands; the demo
+    validates it: the box within the targets with the planned torques, dropped as positions
+    only (the planned grip is what holds it)."""
+    import json
+
+    from dexbot.cli import main
+
+    out = tmp_path / "report"
+    rc = main(["demo", "--task", "carry_box_two_hands", "--out", str(out), "--video-frames",
+               "2"])
+    capsys.readouterr()
+    assert rc == 0
+    torque, positions = json.loads((out / "validation.json").read_text())
+    assert torque["targets_met"] == 1 and torque["objects"]["box"]["dropped"] == 0
+    assert positions["objects"]["box"]["dropped"] == 1
+    assert (out / "joint_angles_left.png").is_file()
+
+
+def test_a_moving_wrist_of_one_hand_is_driven_along_its_plan(task, hands):
+    """The left hand's base rises 3 cm over the plan (its wrist_pos; the right stays fixed):
+    its base is driven along it (BaseDriver on `left/hand_base_free`), the objects stay put."""
+    plan = still_plan(task, hands)
+    left = plan.hands["left"]
+    base = np.asarray(task.hand_setup("left").base.position_m, dtype=float)
+    s = np.linspace(0.0, 1.0, plan.n_frames)
+    smooth = 3 * s**2 - 2 * s**3
+    left.wrist_pos = base + np.outer(smooth, [0.0, 0.0, 0.03])
+    left.wrist_quat = np.tile(task.hand_setup("left").base.quat_wxyz, (plan.n_frames, 1))
+    assert left.moving_base and not plan.hands["right"].moving_base
+    result = validate_multi(plan, hands, task, OPTIONS, source="wrist")
+    h = result.hands["left"]
+    assert h.base_pos_err_m is not None and h.base_pos_err_m < 1e-3
+    assert result.hands["right"].base_pos_err_m is None
+    assert h.max_joint_err_rad < math.radians(2.0)
+    assert result.targets_met
+
+
+def test_a_box_between_two_hands_without_grip_torques_is_dropped(hands):
+    """carry_box_two_hands at its grasp, each hand streaming only its gravity torques (no grip:
+    none of the contact forces a plan of the task would carry): the 250 g box, touched by both
+    tripods at the start, falls, and validation says dropped."""
+    from dexbot.task.loader import load_task as load
+
+    task = load("carry_box_two_hands")
+    plan = still_plan(task, hands)
+    plan.header = {"task": {"name": task.name}}
+    result = validate_multi(plan, hands, task, OPTIONS, source="no grip")
+    box = result.objects["box"]
+    assert box.touched[:50].any()  # the grasp touches it as it is released (0.1 s)
+    assert box.dropped and box.max_pos_err_m > 0.05  # it falls to the table
+    assert not result.targets_met and result.last_line().endswith("dropped=1")
+    assert all(h.completed for h in result.hands.values())  # the hands themselves are fine
+
+
+@pytest.mark.e2e  # plans bottle_twist (~3 s) and validates it
+def test_the_planned_bottle_twist_turns_the_lid_at_least_90_degrees_in_simulation(hands):
+    """bottle_twist planned by the planner of several hands: in the one scene the left hand
+    holds the bottle, the right turns the lid on its friction hinge ≥ 90° relative to the
+    bottle, every object within 5 mm / 5° and not dropped."""
+    from dexbot.planner.loop import PlanOptions
+    from dexbot.planner.multi import MultiPlanner
+    from dexbot.planner.output import to_multi_plan
+    from dexbot.task.loader import load_task as load
+
+    task = load("bottle_twist")
+    options = PlanOptions()
+    result = MultiPlanner(task, hands, options).run()
+    plan = to_multi_plan(hands, task, result, options)
+    out = validate_multi(plan, hands, task, ValidationOptions(bus="inprocess"), "bottle")
+    assert out.targets_met, "\n".join(out.lines())
+    joint = out.joints["thread"]
+    assert math.degrees(joint.angle_rad[-1]) >= 90.0
+    assert abs(joint.angle_rad[-1] - joint.planned_rad[-1]) < math.radians(5)
