@@ -64,8 +64,10 @@ class MultiBus(Bus):
             except (BusError, DexbotError) as exc:
                 errors.append((role, exc))
         if errors:
-            role, exc = next(((r, e) for r, e in errors if isinstance(e, PortError)), errors[0])
-            raise _named(role, exc) from exc
+            first_role, first = next(
+                ((r, e) for r, e in errors if isinstance(e, PortError)), errors[0]
+            )
+            raise _named(first_role, first) from first
         return results
 
     def _split(self, cmd: Command, role: str) -> Command:
@@ -197,8 +199,8 @@ class MultiBus(Bus):
             except (BusError, DexbotError) as exc:
                 errors.append((role, exc))
         if errors:
-            role, exc = errors[0]
-            raise _named(role, exc) from exc
+            first_role, first = errors[0]
+            raise _named(first_role, first) from first
         return np.concatenate(parts)
 
     def close(self) -> None:

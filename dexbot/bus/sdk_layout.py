@@ -99,7 +99,7 @@ class SdkLayout(SdkPort):
         before the servos have been asked). Servos whose tables place the cycle's registers
         apart: ConfigError. Servos whose tables place the indirect registers apart (mixed
         firmware): the direct layout, with a note (`_setup_layout`)."""
-        versions = firmware or [None] * self.n
+        versions: list[int | None] = list(firmware) if firmware else [None] * self.n
         tables = [
             control_table(s.spec.model_number, fw)
             for s, fw in zip(self.hand.servos, versions, strict=True)

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Mapping
+from typing import Any
 
 import numpy as np
 
@@ -64,7 +65,7 @@ def stack_models(models: Mapping[str, TorqueModel]) -> TorqueModel:
     torque mode and the scalar settings must agree (ConfigError naming the roles)."""
     items = list(models.items())
     fields = dataclasses.fields(TorqueModel)
-    arrays = {}
+    arrays: dict[str, Any] = {}
     first_role, first = items[0]
     for f in fields:
         values = [getattr(m, f.name) for _, m in items]

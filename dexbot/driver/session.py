@@ -36,6 +36,7 @@ import os
 import sys
 import time
 from collections.abc import Callable, Iterator, Mapping
+from contextlib import AbstractContextManager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -355,11 +356,11 @@ def _prepare_set(
         for role, traj in plan.hands.items()
     }
     model = stack_models({role: p.model for role, p in parts.items()})
-    joined = [np.concatenate([getattr(p, k) for p in parts.values()], axis=1)
-              for k in ("q", "qd", "u")]
+    q, qd, u = (np.concatenate([getattr(p, k) for p in parts.values()], axis=1)
+                for k in ("q", "qd", "u"))
     t = np.asarray(plan.t, dtype=float)
     return PreparedSet(
-        HandSet(hands), model.mode, model, t, *joined, report, warnings, plan=plan, parts=parts
+        HandSet(hands), model.mode, model, t, q, qd, u, report, warnings, plan=plan, parts=parts
     )
 
 
@@ -410,8 +411,11 @@ def play(
         "packet_timeout_s": request.packet_timeout(),
     })
     log = CycleLog(request.log or default_log_path(request.trajectory), header)
-    opener = _buses if isinstance(prepared, PreparedSet) else _bus
-    with deferred() as deferral, opener(request, prepared, echo) as bus:  # type: ignore[operator]
+    opened: AbstractContextManager[SdkBus | MultiBus] = (
+        _buses(request, prepared, echo) if isinstance(prepared, PreparedSet)
+        else _bus(request, prepared, echo)
+    )
+    with deferred() as deferral, opened as bus:
         player = Player(bus, hand, model, config, log, echo=echo)  # type: ignore[arg-type]
         result = player.play(prepared.t, prepared.q, prepared.qd, prepared.u)
         deferral.context = result.status_line()

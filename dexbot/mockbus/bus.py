@@ -152,7 +152,8 @@ class MockBus:
             self.model = spec.compile()
             self.bank = ServoBank(MotorParams.from_specs([s.spec for s in servos]))
             q0 = None if initial_q is None else np.asarray(initial_q, dtype=float)
-            self.sim = Simulation(self.hand, self.model, self.bank, q0)
+            own = Simulation(self.hand, self.model, self.bank, q0)
+            self.sim = own
             self.lock = threading.RLock()
         else:  # one hand of a scene of several (`dexbot.mockbus.scene.MockScene`)
             self.model, self.bank, self.sim, self.lock = part.model, part.bank, part.view, part.lock
@@ -184,7 +185,7 @@ class MockBus:
             self.schedule_fault(fault)
         self.sim.after_step.append(self._after_step)
         self._next_watchdog = np.inf
-        self.runner = part.runner if part is not None else PhysicsRunner(self.sim, self.lock, speed)
+        self.runner = part.runner if part is not None else PhysicsRunner(own, self.lock, speed)
         steps_physics = realtime and (part is None or part.steps_physics)
         self.server = PtyServer(
             self._handle, self.lock, self.faults, wire_timing, link,

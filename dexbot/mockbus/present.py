@@ -64,9 +64,14 @@ class SimulationDivergedError(DexbotError, ArithmeticError):
 class HornState(Protocol):
     """Where the servos read their horns from: the physics (per-servo arrays, actual frame)."""
 
-    horn_ticks: NDArray[np.float64]  # [ticks]
-    horn_velocity: NDArray[np.float64]  # [rad/s]
-    steps: int  # physics steps so far
+    @property
+    def horn_ticks(self) -> NDArray[np.float64]: ...  # [ticks]
+
+    @property
+    def horn_velocity(self) -> NDArray[np.float64]: ...  # [rad/s]
+
+    @property
+    def steps(self) -> int: ...  # physics steps so far
 
     @property
     def time(self) -> float: ...

@@ -133,6 +133,7 @@ def execution(physics: TaskPhysics, options: ValidationOptions) -> Iterator[Exec
             )
             bus = SdkBus(hand, config)
             clock = MockBusClock(mock, hand, mode)
+            assert isinstance(mock.sim, Simulation)  # one hand: its own scene, not a RoleView
             yield Execution(
                 bus=bus, sim=mock.sim, advance=clock.advance, lock=mock.lock, expect=clock.expect
             )
