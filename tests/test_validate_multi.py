@@ -14,7 +14,7 @@ import pytest
 from dexbot.robot import Hand
 from dexbot.task.loader import load_task
 from dexbot.trajectory import MultiPlan, ObjectTrack, Trajectory
-from dexbot.validation.multi import SharedClock, validate_multi
+from dexbot.validation.multi import validate_multi
 from dexbot.validation.result import ValidationOptions
 
 TASK = Path(__file__).parent / "data" / "two_hands_still.yaml"
@@ -118,29 +118,25 @@ def _mul(a, b):
                      w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2, w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2])
 
 
-def test_the_shared_clock_advances_once_every_player_has_asked():
-    import threading
-
-    steps = []
-    clock = SharedClock(steps.append, ("a", "b"))
-    a, b = clock.advance_for("a"), clock.advance_for("b")
-    done = threading.Event()
-
-    def player_a():
-        for _ in range(3):
-            a(0.002)
-        clock.leave("a")
-        done.set()
-
-    th = threading.Thread(target=player_a)
-    th.start()
-    b(0.002)
-    b(0.002)
-    b(0.002)
-    th.join(5)
-    assert done.is_set() and steps == [0.002] * 3
-    b(0.002)  # alone now: steps at once
-    assert steps == [0.002] * 4
+def test_two_hands_holding_still_on_the_mock_bus_through_one_player(task, hands):
+    """The same known outcome through dynamixel-sdk on the lock-step mock bus (one pty per
+    hand, one scene), one Player for both hands: nothing moves, both hands hold their grasps,
+    and the run matches the in-process servo model's to within the servos' quantisation."""
+    plan = still_plan(task, hands)
+    opts = ValidationOptions(bus="mockbus", hold_s=0.1, ramp_min_s=0.1)
+    result = validate_multi(plan, hands, task, opts, source="still (mock bus)")
+    assert result.completed and result.targets_met and not result.dropped, result.lines()
+    assert result.metrics()["bus"] == "mockbus"
+    assert "dynamixel-sdk on the mock bus" in "\n".join(result.lines())
+    ref = validate_multi(plan, hands, task, OPTIONS, source="still (in-process)")
+    for name, o in result.objects.items():
+        assert o.max_pos_err_m < 0.5e-3 and o.max_rot_err_rad < math.radians(0.5), name
+        assert len(o.t) == len(ref.objects[name].t)  # the same cycles, lock-stepped
+    for role, h in result.hands.items():
+        assert h.max_joint_err_rad < math.radians(1.0), role
+        assert h.q.shape == ref.hands[role].q.shape
+        # the same servo model behind real packets: 4096 ticks/turn → 0.088° a tick
+        assert np.abs(h.q - ref.hands[role].q).max() < math.radians(0.3), role
 
 
 @pytest.mark.e2e  # the command end to end
@@ -252,6 +248,51 @@ def test_a_box_between_two_hands_without_grip_torques_is_dropped(hands):
     assert box.dropped and box.max_pos_err_m > 0.05  # it falls to the table
     assert not result.targets_met and result.last_line().endswith("dropped=1")
     assert all(h.completed for h in result.hands.values())  # the hands themselves are fine
+
+
+@pytest.fixture(scope="module")
+def planned(hands):
+    """scenario → (task, its plan by the planner of several hands), planned once."""
+    from dexbot.planner.loop import PlanOptions
+    from dexbot.planner.multi import MultiPlanner
+    from dexbot.planner.output import to_multi_plan
+    from dexbot.task.loader import load_task as load
+
+    cache: dict = {}
+
+    def get(name: str):
+        if name not in cache:
+            task = load(name)
+            options = PlanOptions()
+            result = MultiPlanner(task, hands, options).run()
+            cache[name] = task, to_multi_plan(hands, task, result, options)
+        return cache[name]
+
+    return get
+
+
+@pytest.mark.e2e  # plans the scenario (2-3 s), validates it twice on the mock bus
+@pytest.mark.parametrize("scenario", ["carry_box_two_hands", "bottle_twist"])
+def test_the_bimanual_scenarios_validate_on_the_mock_bus(scenario, hands, planned):
+    """Each bimanual scenario planned, then played through one Player over dynamixel-sdk on
+    the mock bus (one pty per hand, one scene): every object within 5 mm / 5°, never dropped,
+    the lid turned ≥ 90° relative to the bottle; positions only (u = 0) measurably worse."""
+    task, plan = planned(scenario)
+    out = validate_multi(plan, hands, task, ValidationOptions(bus="mockbus"), scenario)
+    assert out.targets_met, "\n".join(out.lines())
+    for name, o in out.objects.items():
+        assert o.max_pos_err_m <= 5e-3 and o.max_rot_err_rad <= math.radians(5), name
+        assert not o.dropped, name
+    if "thread" in out.joints:
+        joint = out.joints["thread"]
+        assert math.degrees(joint.angle_rad[-1]) >= 90.0
+        assert abs(joint.angle_rad[-1] - joint.planned_rad[-1]) < math.radians(5)
+    flat = validate_multi(plan, hands, task, ValidationOptions(bus="mockbus", torque=False),
+                          f"{scenario} positions only")
+    worse = [n for n, o in flat.objects.items()
+             if o.dropped or o.max_pos_err_m > out.objects[n].max_pos_err_m + 1e-3
+             or o.max_rot_err_rad > out.objects[n].max_rot_err_rad + math.radians(1)]
+    assert worse and not flat.targets_met, "\n".join(flat.lines())
 
 
 @pytest.mark.e2e  # plans bottle_twist (~3 s) and validates it

@@ -230,25 +230,30 @@ def summary_table(
             ]
         )
     if play_info is not None:
-        text = play_info["outcome"]
-        if "rate_hz" in play_info and math.isfinite(play_info["rate_hz"]):
-            text = (
-                f"{play_info['play_cycles']} cycles at {play_info['rate_hz']:.0f} Hz, "
-                f"{play_info['deadline_misses']} deadline misses"
-                + (
-                    f", period p99 {play_info['period_p99_ms']:.2f} ms, max tracking error "
-                    f"{play_info['max_tracking_err_rad']:.3f} rad, peak current "
-                    f"{play_info['peak_current_A']:.3f} A"
-                    if "period_p99_ms" in play_info
-                    else ""
-                )
-                + f"; {text}"
-            )
-        rows.append(["play (dexbot play --sim, real time)", text])
+        rows.append(["play (dexbot play --sim, real time)", play_row(play_info)])
     rows.append(
         ["time", ", ".join(f"{k} {v:.1f} s" for k, v in timings.items())]
     )
     return markdown_table(["", "result"], rows)
+
+
+def play_row(play_info: dict[str, Any]) -> str:
+    """The summary's play row: cycles, rate, deadline misses, period and tracking, outcome."""
+    text = str(play_info["outcome"])
+    if "rate_hz" in play_info and math.isfinite(play_info["rate_hz"]):
+        text = (
+            f"{play_info['play_cycles']} cycles at {play_info['rate_hz']:.0f} Hz, "
+            f"{play_info['deadline_misses']} deadline misses"
+            + (
+                f", period p99 {play_info['period_p99_ms']:.2f} ms, max tracking error "
+                f"{play_info['max_tracking_err_rad']:.3f} rad, peak current "
+                f"{play_info['peak_current_A']:.3f} A"
+                if "period_p99_ms" in play_info
+                else ""
+            )
+            + f"; {text}"
+        )
+    return text
 
 
 def run(args: argparse.Namespace) -> int:
@@ -334,7 +339,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def multi_summary_table(task: str, plan_path: Path, results: list[MultiValidationResult],
-                        timings: dict[str, float]) -> str:
+                        play_info: dict[str, Any] | None, timings: dict[str, float]) -> str:
     """The demo's table for a plan of several hands: the plan, then per run each object's and
     each hand's figures."""
     from dexbot.trajectory import load_plan
@@ -364,8 +369,8 @@ def multi_summary_table(task: str, plan_path: Path, results: list[MultiValidatio
         rows.append([f"validation, {m['run']}", "targets " + ("met" if m["targets_met"]
                                                               else "missed")
                      + " (5 mm, 5°, not dropped, per object)"])
-    rows.append(["play", "not run: `dexbot play` of several hands takes one --port role=DEV "
-                         "per hand (docs/driver.md)"])
+    if play_info is not None:
+        rows.append(["play (dexbot play --sim, real time)", play_row(play_info)])
     rows.append(["time", ", ".join(f"{k} {v:.1f} s" for k, v in timings.items())])
     return markdown_table(["", "result"], rows)
 
@@ -374,18 +379,20 @@ def run_multi(args: argparse.Namespace, plan_path: Path,
               multi: tuple[Any, Any, Any], out: Path, timings: dict[str, float],
               t_all: float) -> int:
     """Steps 2-4 of the demo for a plan of several hands or objects: validate in one scene
-    with every hand (per object and per hand), then the report (every hand's plots, the
-    objects' errors, frames and video showing every hand). Playback on the mock bus of several
-    hands is `dexbot play`'s (one port per hand), not run here."""
+    with every hand (one Player over dynamixel-sdk on the lock-step mock bus, one pty per hand;
+    per object and per hand), play it as `dexbot play PLAN --sim` plays it (one Player, one pty
+    per hand over the task's one scene, in real time), then the report (every hand's plots, the
+    objects' errors, frames and video showing every hand)."""
     from dexbot.report.multi import multi_plots
     from dexbot.report.render import render_plan
 
     plan_obj, hands, task = multi
-    t0 = _step("2/4 validate in MuJoCo (every hand's driver → its servo model, one scene)")
+    t0 = _step("2/4 validate in MuJoCo (one driver for every hand → lock-step mock bus, one "
+               "pty per hand, one scene)")
     results = []
     for torque in (True, False):
-        r = validate_multi(plan_obj, hands, task,
-                           ValidationOptions(bus="inprocess", torque=torque), str(plan_path))
+        r = validate_multi(plan_obj, hands, task, ValidationOptions(torque=torque),
+                           str(plan_path))
         results.append(r)
         for line in r.lines()[2:]:
             print(f"{r.options.label}: {line.strip()}")
@@ -394,8 +401,13 @@ def run_multi(args: argparse.Namespace, plan_path: Path,
     (out / "validation.txt").write_text("\n".join([*results[0].lines(),
                                                     results[0].last_line()]))
     timings["validate"] = time.perf_counter() - t0
-    _step("3/4 play: skipped (several hands: `dexbot play PLAN --port right=DEV --port "
-          "left=DEV`)")
+    play_info: dict[str, Any] | None = None
+    rc = 0
+    if not args.no_play:
+        t0 = _step("3/4 play through the driver on the mock bus (dexbot play --sim, one pty per "
+                   "hand)")
+        rc, play_info = play(plan_path, out)
+        timings["play"] = time.perf_counter() - t0
     t0 = _step("4/4 report: plots, frames, video")
     plots = multi_plots(plan_obj, results, out, ReadbackLimits().tracking_error_rad)
     width, height = VIDEO_SIZE
@@ -403,7 +415,7 @@ def run_multi(args: argparse.Namespace, plan_path: Path,
                            height=height, stills=STILLS)
     timings["report"] = time.perf_counter() - t0
     timings["total"] = time.perf_counter() - t_all
-    table = multi_summary_table(task.name, plan_path, results, timings)
+    table = multi_summary_table(task.name, plan_path, results, play_info, timings)
     files = [*plots, rendered.video, *rendered.stills]
     listing = "\n".join(f"- [{p.relative_to(out)}]({p.relative_to(out)})" for p in files)
     (out / "summary.md").write_text(
@@ -412,5 +424,10 @@ def run_multi(args: argparse.Namespace, plan_path: Path,
         f"{rendered.fps:.1f} frames/s.\n\n{listing}\n")
     print(table)
     print(f"report: {out}/ (summary.md, {len(plots)} plots, {len(rendered.stills)} frames, "
-          "plan.mp4, validation.json)")
+          "plan.mp4, validation.json" + (", play.playlog)" if play_info else ")"))
+    if rc != 0:
+        raise DemoError(
+            f"`dexbot play --sim` ended with exit status {rc}: "
+            f"{play_info['outcome'] if play_info else 'no outcome'}; the report was written"
+        )
     return 0

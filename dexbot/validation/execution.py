@@ -96,6 +96,12 @@ class MockBusClock:
         )
 
     def advance(self, seconds: float) -> None:
+        self.wait_applied()
+        self.mock.advance(seconds)
+
+    def wait_applied(self) -> None:
+        """Until the servos' goal registers hold the last sync write (BusTimeoutError after
+        WRITE_WAIT_S; a stopped serving thread's error at once)."""
         deadline = time.perf_counter() + WRITE_WAIT_S
         while True:
             with self.mock.lock:
@@ -108,7 +114,6 @@ class MockBusClock:
                     "(its goal registers differ from what was written)"
                 )
             time.sleep(50e-6)
-        self.mock.advance(seconds)
 
 
 @contextlib.contextmanager

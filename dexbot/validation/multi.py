@@ -6,14 +6,20 @@ one hand), every object of the task as a free body with the task's friction (pri
 object's μ governs its hand contacts), a joint's child on its hinge under its parent (friction
 loss = the joint's friction torque), and the table with the task's environment friction.
 
-Each hand is driven exactly as `dexbot validate` drives one: the driver's own `Player` (the
-trajectory check, resampling, the torque model of its operating mode, the limiter, the ramp-in,
-the read-back checks) streams that hand's plan to its own in-process servo model
-(`ServoModelBus` on its `HandServos`), each Player in its own thread; the players share one
-lock-step clock (`SharedClock`): the physics advances by one stream period when every hand still
-playing has asked for it, so all hands run in one clock whatever the machine's load. The objects
-are pinned at their initial poses until the first frame of the plan is written (both hands have
-then ramped in their first torques) and released together; plan time τ runs from there.
+Every hand is driven as `dexbot play --port right=.. --port left=..` drives them: ONE driver
+`Player` on the hands' `HandSet` (joints `role/joint`, each hand's limits; `stack_models` joins
+their torque models) streams every hand's plan in one cycle (the trajectory check, resampling,
+the torque model of the operating mode, the limiter, the ramp-in, the read-back checks, all per
+joint, so per hand) through a `MultiBus` of one bus per hand (`_execution`): with `bus=
+"mockbus"` (the default) dynamixel-sdk's `SdkBus` on each hand's pty of one lock-step
+`MockScene` (real Protocol 2.0 packets into each hand's emulated control tables, one physics
+scene), with "inprocess" a `ServoModelBus` on each hand's servo bank. Either way the run is
+lock-stepped (`SteppedBus`): each cycle advances the one scene by one stream period before the
+read (on the mock bus only once every hand's servos hold the last sync write:
+`MockBusClock.wait_applied`), so the result does not depend on the machine's load; a fault on
+either hand ends the run of both. The objects are pinned at their initial poses until the first
+frame of the plan is written (every hand has then ramped in its first torques) and released
+together; plan time τ runs from there.
 
 Measured per object: position error |c_sim − c_plan| and orientation error ∠(R_planᵀ R_sim)
 against the plan's object track at τ (linear / spherical interpolation between frames), and
@@ -26,11 +32,11 @@ the plan's relative rotation about the axis.
 
 from __future__ import annotations
 
-import dataclasses
+import contextlib
 import math
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -40,13 +46,15 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation, Slerp
 
-from dexbot.bus.base import Command, Feedback
+from dexbot.bus.base import Bus, Command, Feedback, TorqueMode
+from dexbot.bus.multi_bus import MultiBus
 from dexbot.bus.servo_model_bus import ServoModelBus
 from dexbot.bus.stepped_bus import SteppedBus
+from dexbot.driver.hands import HandSet, stack_models
 from dexbot.driver.playback import PlaybackConfig, PlaybackResult, Player
 from dexbot.driver.safety import TrajectoryRefusedError, align_to_hand, validate_trajectory
 from dexbot.driver.torque import TorqueModel
-from dexbot.errors import ConfigError, DexbotError, TrajectoryError
+from dexbot.errors import BusError, ConfigError, DexbotError, TrajectoryError
 from dexbot.robot import Hand
 from dexbot.sim.physics import PhysicsRunner, SceneSimulation
 from dexbot.sim.scene import (
@@ -62,7 +70,7 @@ from dexbot.sim.servo_model import ServoBank
 from dexbot.sim.task_physics import OBJECT_PRIORITY, BaseDriver, PlanClock, descends
 from dexbot.task.model import Task
 from dexbot.trajectory import FORMAT_VERSION_MULTI, MultiPlan, Trajectory
-from dexbot.validation.execution import servo_mode
+from dexbot.validation.execution import MOCKBUS_READ_TIMEOUT_S, MockBusClock, servo_mode
 from dexbot.validation.result import (
     CAP_SATURATION,
     DROP_NO_CONTACT_S,
@@ -71,11 +79,6 @@ from dexbot.validation.result import (
 )
 
 FloatArray = NDArray[np.float64]
-
-CLOCK_WAIT_S = 60.0
-"""How long a hand's player waits for the others at the shared clock before the run is
-abandoned as stuck [s] (a lock-step cycle takes milliseconds)."""
-
 
 # ---------------------------------------------------------------------------------------------
 # The scene of a task of several hands
@@ -142,67 +145,6 @@ class MultiPhysics:
     def scene(self) -> MultiScene:
         return build_multi_scene(self.scene_hands, self.objects, self.joints,
                                  table_friction=self.table_friction)
-
-
-# ---------------------------------------------------------------------------------------------
-# One clock for several players
-# ---------------------------------------------------------------------------------------------
-class SharedClock:
-    """Lock-step time for several players: each asks `advance_for(role)(dt)` once per cycle;
-    the physics advances (by the largest dt asked) when every role still taking part has asked.
-    A player that ends `leave`s; the others go on alone."""
-
-    def __init__(self, advance: Callable[[float], None], roles: tuple[str, ...],
-                 after: Callable[[], None] | None = None) -> None:
-        self._advance = advance
-        self._after = after
-        self._active = set(roles)
-        self._asked: dict[str, float] = {}
-        self._generation = 0
-        self._cond = threading.Condition()
-        self.error: BaseException | None = None
-
-    def advance_for(self, role: str) -> Callable[[float], None]:
-        def advance(dt: float) -> None:
-            with self._cond:
-                if self.error is not None:
-                    raise self.error
-                generation = self._generation
-                self._asked[role] = dt
-                if self._asked.keys() >= self._active:
-                    self._step()
-                    return
-                deadline = time.monotonic() + CLOCK_WAIT_S
-                while self._generation == generation:
-                    if self.error is not None:
-                        raise self.error
-                    if not self._cond.wait(timeout=max(0.0, deadline - time.monotonic())):
-                        self.error = TimeoutError(
-                            f"hand {role!r} waited {CLOCK_WAIT_S:g} s for the other hands at "
-                            "the shared clock")
-                        self._cond.notify_all()
-                        raise self.error
-        return advance
-
-    def leave(self, role: str) -> None:
-        with self._cond:
-            self._active.discard(role)
-            self._asked.pop(role, None)
-            if self._asked and self._asked.keys() >= self._active:
-                self._step()
-
-    def _step(self) -> None:
-        try:
-            self._advance(max(self._asked.values()))
-            if self._after is not None:
-                self._after()
-        except BaseException as exc:  # a physics failure stops every player
-            self.error = exc
-            self._cond.notify_all()
-            raise
-        self._asked.clear()
-        self._generation += 1
-        self._cond.notify_all()
 
 
 # ---------------------------------------------------------------------------------------------
@@ -409,7 +351,7 @@ class MultiValidationResult:
         return {
             "task": self.task_name,
             "run": self.options.label,
-            "bus": "inprocess",
+            "bus": self.options.bus,
             "rate_hz": self.options.rate_hz,
             "targets_met": int(self.targets_met),
             "max_pos_err_mm": 1e3 * self.max_pos_err_m,
@@ -458,8 +400,10 @@ class MultiValidationResult:
             f"{', '.join(self.hands)}, objects {', '.join(self.objects)}, plan "
             f"{self.plan_start_s:.2f}..{self.plan_end_s:.2f} s, then {o.hold_s:g} s holding "
             "the last frame",
-            f"each hand driven by its own Player through its in-process servo model at "
-            f"{o.rate_hz:g} Hz, one lock-step clock, "
+            "every hand driven by one Player (one cycle, one lock-step clock) through "
+            + ("dynamixel-sdk on the mock bus (one pty per hand, one scene)"
+               if o.bus == "mockbus" else "its in-process servo model")
+            + f" at {o.rate_hz:g} Hz, "
             + ("with the planned torques" if o.torque else "positions only (u = 0)"),
         ]
         for name, x in self.objects.items():
@@ -532,15 +476,10 @@ def validate_multi(
     source: str = "plan",
 ) -> MultiValidationResult:
     """Execute every hand of `plan` in one simulated scene and measure (module docstring)."""
-    from dexbot.validation.validate import clip_torques
+    from dexbot.validation.validate import CONNECT_ATTEMPTS, ValidationError, clip_torques
 
     options = options or ValidationOptions()
-    if options.bus != "inprocess":
-        options = dataclasses.replace(options, bus="inprocess")
-        notes = ["a plan of several hands is validated on the in-process servo model (one "
-                 "mock bus per hand over one scene is the driver's `dexbot mockbus --task`)"]
-    else:
-        notes = []
+    notes: list[str] = []
     unknown = [r for r in plan.roles if r not in task.roles]
     if unknown or set(plan.roles) != set(task.roles):
         raise TrajectoryError(f"{source}: the plan's hands {list(plan.roles)} are not the "
@@ -567,101 +506,172 @@ def validate_multi(
         streams[role] = (t, q, qd, u)
     moving = {r: plan.hands[r].moving_base for r in plan.roles}
     physics = MultiPhysics.for_task(task, hands, moving)
-    scene = physics.scene()
-    model = scene.compile()
-    sim = SceneSimulation(model, {
-        r: (hands[r], ServoBank(MotorParams.from_specs([s.spec for s in hands[r].servos])),
-            physics.initial_q[r]) for r in plan.roles})
-    objects = SceneObjects(sim, physics)
-    drivers = {}
-    for r in plan.roles:
-        traj = plan.hands[r]
-        if moving[r] and traj.wrist_pos is not None and traj.wrist_quat is not None:
-            drivers[r] = BaseDriver(None, sim, objects, traj.t, traj.wrist_pos, traj.wrist_quat,
-                                    joint=f"{r}/{BASE_JOINT}")
-    lock = threading.RLock()
-    runner = PhysicsRunner(sim, lock)  # type: ignore[arg-type]
+    mode = options.mode if options.mode is not None else _one_mode(hands, plan.roles)
+    hand_set = HandSet({r: hands[r] for r in plan.roles})
+    model = stack_models({r: TorqueModel.for_hand(hands[r], mode) for r in plan.roles})
+    t = np.asarray(plan.t, dtype=float)
+    q, qd, u = (np.concatenate([streams[r][k] for r in plan.roles], axis=1) for k in (1, 2, 3))
     tracks = {n: _Track(plan.t, o.pos, o.quat) for n, o in plan.objects.items()}
+    wall0 = time.perf_counter()
+    for attempt in range(1, CONNECT_ATTEMPTS + 1):
+        run = _run(plan, hands, hand_set, model, physics, options, mode, t, q, qd, u)
+        failed_at_connect = (not run.rec["tau"] and run.playback.reason == "fault"
+                             and isinstance(run.playback.error, BusError)
+                             and options.bus == "mockbus")
+        if not failed_at_connect or attempt == CONNECT_ATTEMPTS:
+            break
+        notes.append(f"attempt {attempt} failed before the plan began "
+                     f"({run.playback.status_line()}); the lock-step run was repeated from the "
+                     "start")
+    wall = time.perf_counter() - wall0
+    playback, objects, rec, hand_rec = run.playback, run.objects, run.rec, run.hand_rec
+    if not rec["tau"]:
+        if playback.error is not None and not isinstance(playback.error, DexbotError):
+            raise playback.error
+        raise ValidationError(f"{source}: playback ended before the plan began "
+                              f"({playback.status_line()}); nothing was measured"
+                              + "".join(f"; {n}" for n in notes)) from playback.error
     joined: dict[str, set[str]] = {n: set() for n in objects.names}
     for j in physics.joints:
         joined[j.parent].add(j.child)
         joined[j.child].add(j.parent)
+    results = dict.fromkeys(plan.roles, playback)
+    return _result(source, task, options, plan, hands, physics, objects, tracks, joined, rec,
+                   hand_rec, results, run.drivers, clipped, notes, wall)
+
+
+def _one_mode(hands: dict[str, Hand], roles: tuple[str, ...]) -> TorqueMode:
+    """The torque realisation every hand's servo map gives (ConfigError if they differ)."""
+    modes = {r: servo_mode(hands[r]) for r in roles}
+    if len(set(modes.values())) != 1:
+        raise ConfigError("the hands' servo maps give different torque modes ("
+                          + ", ".join(f"{r}: {m.name}" for r, m in modes.items())
+                          + "); expected one for all hands (pass a mode)")
+    return next(iter(modes.values()))
+
+
+@dataclass
+class _Execution:
+    """The running scene of several hands: every hand's bus as one `MultiBus`, the scene's
+    simulation, its lock, how to advance it (lock-step) and what to tell it of each command."""
+
+    bus: MultiBus
+    sim: SceneSimulation
+    lock: threading.RLock
+    advance: Callable[[float], None]
+    expect: Callable[[Command], None]
+
+
+@contextlib.contextmanager
+def _execution(physics: MultiPhysics, roles: tuple[str, ...], options: ValidationOptions,
+               mode: TorqueMode) -> Iterator[_Execution]:
+    """The task's one scene with every hand on a bus of its own, joined as one `MultiBus`:
+    "mockbus": dynamixel-sdk's `SdkBus` per hand on that hand's pty of one lock-step `MockScene`
+    (each advance waits until every hand's servos hold the last sync write: `MockBusClock`);
+    "inprocess": a `ServoModelBus` per hand on its servo bank in one `SceneSimulation`."""
+    hands = physics.hands
+    sizes = {r: hands[r].n_joints for r in roles}
+    model = physics.scene().compile()
+    if options.bus == "mockbus":
+        from dexbot.bus.sdk_bus import SdkBus, SdkBusConfig
+        from dexbot.mockbus.scene import MockScene
+        from dexbot.mockbus.testing import fast_thread_switching
+
+        mock = MockScene(model, {r: (hands[r], list(physics.initial_q[r])) for r in roles})
+        clocks = {r: MockBusClock(mock.chains[r], hands[r], mode) for r in roles}
+        slices = HandSet({r: hands[r] for r in roles}).slices
+
+        def expect(cmd: Command) -> None:
+            for r, clock in clocks.items():
+                clock.expect(Command(cmd.position_rad[slices[r]], cmd.current_A[slices[r]]))
+
+        def advance(seconds: float) -> None:
+            for clock in clocks.values():
+                clock.wait_applied()
+            mock.advance(seconds)
+
+        with fast_thread_switching(), mock:
+            buses: dict[str, Bus] = {
+                r: SdkBus(hands[r], SdkBusConfig(port=mock.ports[r], mode=mode,
+                                                 read_timeout_s=MOCKBUS_READ_TIMEOUT_S,
+                                                 packet_timeout_s=MOCKBUS_READ_TIMEOUT_S))
+                for r in roles}
+            yield _Execution(MultiBus(buses, sizes), mock.sim, mock.lock, advance, expect)
+        mock.check()
+        return
+    sim = SceneSimulation(model, {
+        r: (hands[r], ServoBank(MotorParams.from_specs([s.spec for s in hands[r].servos])),
+            physics.initial_q[r]) for r in roles})
+    lock = threading.RLock()
+    runner = PhysicsRunner(sim, lock)  # type: ignore[arg-type]
+    buses = {r: ServoModelBus(hands[r], sim.hands[r], mode) for r in roles}
+    yield _Execution(MultiBus(buses, sizes), sim, lock, runner.advance, lambda cmd: None)
+
+
+@dataclass
+class _Run:
+    """One playback of every hand, recorded."""
+
+    playback: PlaybackResult
+    objects: SceneObjects
+    drivers: dict[str, BaseDriver]
+    rec: dict[str, list[Any]]
+    hand_rec: dict[str, dict[str, list[Any]]]
+
+
+def _run(plan: MultiPlan, hands: dict[str, Hand], hand_set: HandSet, model: TorqueModel,
+         physics: MultiPhysics, options: ValidationOptions, mode: TorqueMode, t: FloatArray,
+         q: FloatArray, qd: FloatArray, u: FloatArray) -> _Run:
+    """One playback of the joined streams (t, q, qd, u: every hand's joints in role order) by
+    one `Player` on the hands' `HandSet` through a fresh scene (`_execution`), recorded."""
     rec: dict[str, list[Any]] = {"tau": [], "pos": [], "quat": [], "contacts": [], "hinge": []}
     hand_rec: dict[str, dict[str, list[Any]]] = {r: {"tau": [], "q": [], "i": []}
                                                  for r in plan.roles}
-    players: dict[str, Player] = {}
-    measuring = threading.Event()
+    config = PlaybackConfig(rate_hz=options.rate_hz, progress=False, realtime=False,
+                            end="hold", on_fault="hold", hold_s=options.hold_s,
+                            ramp_min_s=options.ramp_min_s)
+    with _execution(physics, plan.roles, options, mode) as ex:
+        objects = SceneObjects(ex.sim, physics)
+        drivers = {}
+        for r in plan.roles:
+            traj = plan.hands[r]
+            if traj.moving_base and traj.wrist_pos is not None and traj.wrist_quat is not None:
+                drivers[r] = BaseDriver(None, ex.sim, objects, traj.t, traj.wrist_pos,
+                                        traj.wrist_quat, joint=f"{r}/{BASE_JOINT}")
+        player_box: list[Player] = []
 
-    def sample_scene() -> None:
-        if not objects.released or not measuring.is_set():
-            return
-        rec["tau"].append(objects.plan_time())
-        poses = [objects.pose(n) for n in objects.names]
-        rec["pos"].append(np.array([p for p, _ in poses]))
-        rec["quat"].append(np.array([q for _, q in poses]))
-        rec["contacts"].append(objects.contacts())
-        rec["hinge"].append([objects.hinge_angle(j.name) for j in physics.joints])
-
-    clock = SharedClock(runner.advance, plan.roles, after=sample_scene)
-    results: dict[str, PlaybackResult] = {}
-    errors: dict[str, BaseException] = {}
-    t0 = float(plan.t[0])
-
-    def run(role: str) -> None:
-        hand = hands[role]
-        mode = options.mode if options.mode is not None else servo_mode(hand)
-        bus_inner = ServoModelBus(hand, sim.hands[role], mode)  # type: ignore[arg-type]
-        config = PlaybackConfig(rate_hz=options.rate_hz, progress=False, realtime=False,
-                                end="hold", on_fault="hold", hold_s=options.hold_s,
-                                ramp_min_s=options.ramp_min_s)
+        def advance(dt: float) -> None:
+            ex.advance(dt)
+            if objects.released:
+                with ex.lock:
+                    rec["tau"].append(objects.plan_time())
+                    poses = [objects.pose(n) for n in objects.names]
+                    rec["pos"].append(np.array([p for p, _ in poses]))
+                    rec["quat"].append(np.array([qq for _, qq in poses]))
+                    rec["contacts"].append(objects.contacts())
+                    rec["hinge"].append([objects.hinge_angle(j.name) for j in physics.joints])
 
         def before_write(cmd: Command) -> None:
-            if players[role].phase == "play" and not objects.released:
-                with lock:
-                    objects.release(t0)
-                    measuring.set()
+            if player_box[0].phase == "play" and not objects.released:
+                with ex.lock:
+                    objects.release(float(t[0]))
+            ex.expect(cmd)
 
         def after_read(fb: Feedback) -> None:
-            if objects.released and players[role].phase in ("play", "hold"):
-                hr = hand_rec[role]
-                hr["tau"].append(objects.plan_time())
-                hr["q"].append(fb.position_rad.copy())
-                hr["i"].append(fb.current_A.copy())
+            if objects.released and player_box[0].phase in ("play", "hold"):
+                tau = objects.plan_time()
+                for r, sl in hand_set.slices.items():
+                    hr = hand_rec[r]
+                    hr["tau"].append(tau)
+                    hr["q"].append(fb.position_rad[sl].copy())
+                    hr["i"].append(fb.current_A[sl].copy())
 
-        bus = SteppedBus(bus_inner, clock.advance_for(role), 1.0 / options.rate_hz,
-                         before_write=before_write, after_read=after_read)
-        player = Player(bus, hand, TorqueModel.for_hand(hand, mode), config)
-        players[role] = player
-        try:
-            results[role] = player.play(*streams[role])
-        except BaseException as exc:  # reported after the other hands have ended
-            errors[role] = exc
-        finally:
-            clock.leave(role)
-
-    wall0 = time.perf_counter()
-    threads = [threading.Thread(target=run, args=(r,), name=f"validate-{r}", daemon=True)
-               for r in plan.roles]
-    for th in threads:
-        th.start()
-    for th in threads:
-        th.join()
-    wall = time.perf_counter() - wall0
-    for role, exc in errors.items():
-        if isinstance(exc, DexbotError):
-            raise type(exc)(f"{source}: hand {role}: {exc}") from exc
-        raise exc
-    for res in results.values():
-        if res.error is not None and not isinstance(res.error, DexbotError):
-            raise res.error
-    if not rec["tau"]:
-        from dexbot.validation.validate import ValidationError
-
-        status = "; ".join(f"{r}: {res.status_line()}" for r, res in results.items())
-        raise ValidationError(f"{source}: playback ended before the plan began ({status}); "
-                              "nothing was measured")
-    return _result(source, task, options, plan, hands, physics, objects, tracks, joined, rec,
-                   hand_rec, results, drivers, clipped, notes, wall)
+        bus = SteppedBus(ex.bus, advance, 1.0 / options.rate_hz, before_write=before_write,
+                         after_read=after_read)
+        player = Player(bus, hand_set, model, config)  # type: ignore[arg-type]
+        player_box.append(player)
+        playback = player.play(t, q, qd, u)
+    return _Run(playback, objects, drivers, rec, hand_rec)
 
 
 def _result(source: str, task: Task, options: ValidationOptions, plan: MultiPlan,
