@@ -139,6 +139,34 @@ def test_two_hands_holding_still_on_the_mock_bus_through_one_player(task, hands)
         assert np.abs(h.q - ref.hands[role].q).max() < math.radians(0.3), role
 
 
+def test_a_port_lost_on_one_hand_ends_the_run_of_both(task, hands, monkeypatch):
+    """The left hand's bus loses its port mid-plan: the one Player ends the run of both hands
+    at that cycle (a PortError of either hand is the whole MultiBus's), the fault named."""
+    from dexbot.bus.servo_model_bus import ServoModelBus
+    from dexbot.errors import PortError
+    from dexbot.validation import multi
+
+    class LosesPort(ServoModelBus):
+        reads = 0
+
+        def read(self):
+            if self.hand.name == "leap_hand_left":
+                LosesPort.reads += 1
+                if LosesPort.reads > 150:  # past the ramp-in (0.1 s at 500 Hz)
+                    raise PortError("the serial port vanished")
+            return super().read()
+
+    monkeypatch.setattr(multi, "ServoModelBus", LosesPort)
+    result = validate_multi(still_plan(task, hands), hands, task, OPTIONS, source="lost")
+    assert not result.completed and not result.targets_met
+    for role, h in result.hands.items():
+        assert h.playback.reason == "fault", role
+        assert "left hand: the serial port vanished" in h.playback.message, role
+        assert len(h.t) == len(result.hands["left"].t)  # both stopped at the same cycle
+    assert result.objects["box"].t[-1] < task.frame_time_s(task.n_frames - 1)
+    assert result.hands["right"].playback.torque_off  # the safe end ran on every bus
+
+
 @pytest.mark.e2e  # the command end to end
 def test_dexbot_validate_reports_per_object_and_per_hand(task, hands, tmp_path, capsys):
     from dexbot.cli import main
@@ -153,7 +181,7 @@ def test_dexbot_validate_reports_per_object_and_per_hand(task, hands, tmp_path, 
     text = "\n".join(out)
     for word in ("object box:", "object bottle:", "object lid:", "hand right (leap_hand):",
                  "hand left (leap_hand_left):", "joint thread (lid on bottle)",
-                 "in-process servo model", "| positions only | lid |"):
+                 "dynamixel-sdk on the mock bus", "| positions only | lid |"):
         assert word in text, word
     assert out[-1].startswith("max_pos_err_mm=") and out[-1].endswith("dropped=0")
     import json
@@ -194,7 +222,7 @@ def test_dexbot_demo_of_a_plan_of_two_hands_reports_both(task, hands, tmp_path, 
     assert grey[:, : w // 2].sum() > 2000 and grey[:, w // 2:].sum() > 2000
 
 
-@pytest.mark.e2e  # plans carry_box_two_hands (2 s), validates twice, renders
+@pytest.mark.e2e  # plans carry_box_two_hands (2 s), validates twice, plays, renders
 def test_dexbot_demo_plans_and_validates_a_task_of_two_hands(tmp_path, capsys):
     """The planner of several hands (dexbot.planner.multi) plans carry_box_two_hands; the demo
     validates it: the box within the targets with the planned torques, dropped as positions
@@ -212,6 +240,11 @@ def test_dexbot_demo_plans_and_validates_a_task_of_two_hands(tmp_path, capsys):
     assert torque["targets_met"] == 1 and torque["objects"]["box"]["dropped"] == 0
     assert positions["objects"]["box"]["dropped"] == 1
     assert (out / "joint_angles_left.png").is_file()
+    # the play step ran: `dexbot play --sim`, one Player, one pty per hand over one scene
+    assert (out / "play.playlog").stat().st_size > 0
+    row = next(line for line in (out / "summary.md").read_text().splitlines()
+               if "play (dexbot play --sim" in line)
+    assert "completed" in row and "NOT confirmed" not in row, row
 
 
 def test_a_moving_wrist_of_one_hand_is_driven_along_its_plan(task, hands):
@@ -283,7 +316,7 @@ def test_the_bimanual_scenarios_validate_on_the_mock_bus(scenario, hands, planne
     for name, o in out.objects.items():
         assert o.max_pos_err_m <= 5e-3 and o.max_rot_err_rad <= math.radians(5), name
         assert not o.dropped, name
-    if "thread" in out.joints:
+    if scenario == "bottle_twist":  # the lid on its friction hinge
         joint = out.joints["thread"]
         assert math.degrees(joint.angle_rad[-1]) >= 90.0
         assert abs(joint.angle_rad[-1] - joint.planned_rad[-1]) < math.radians(5)
@@ -293,24 +326,3 @@ def test_the_bimanual_scenarios_validate_on_the_mock_bus(scenario, hands, planne
              if o.dropped or o.max_pos_err_m > out.objects[n].max_pos_err_m + 1e-3
              or o.max_rot_err_rad > out.objects[n].max_rot_err_rad + math.radians(1)]
     assert worse and not flat.targets_met, "\n".join(flat.lines())
-
-
-@pytest.mark.e2e  # plans bottle_twist (~3 s) and validates it
-def test_the_planned_bottle_twist_turns_the_lid_at_least_90_degrees_in_simulation(hands):
-    """bottle_twist planned by the planner of several hands: in the one scene the left hand
-    holds the bottle, the right turns the lid on its friction hinge ≥ 90° relative to the
-    bottle, every object within 5 mm / 5° and not dropped."""
-    from dexbot.planner.loop import PlanOptions
-    from dexbot.planner.multi import MultiPlanner
-    from dexbot.planner.output import to_multi_plan
-    from dexbot.task.loader import load_task as load
-
-    task = load("bottle_twist")
-    options = PlanOptions()
-    result = MultiPlanner(task, hands, options).run()
-    plan = to_multi_plan(hands, task, result, options)
-    out = validate_multi(plan, hands, task, ValidationOptions(bus="inprocess"), "bottle")
-    assert out.targets_met, "\n".join(out.lines())
-    joint = out.joints["thread"]
-    assert math.degrees(joint.angle_rad[-1]) >= 90.0
-    assert abs(joint.angle_rad[-1] - joint.planned_rad[-1]) < math.radians(5)

@@ -7,7 +7,9 @@ task's object as a free body; see `dexbot.validation.validate` for what is measu
 and prints both. The last line is
 `max_pos_err_mm=<number> max_rot_err_deg=<number> dropped=<0|1>` (of the run with torques).
 A plan of several hands or objects (format_version 2) is validated in one scene with every
-hand (`dexbot.validation.multi`) and reported per object and per hand. Exit status 0 when the
+hand, all driven by one `Player` over one bus per hand (`--bus`: one pty per hand of one
+lock-step mock scene, or each hand's in-process servo model; `dexbot.validation.multi`), and
+reported per object and per hand. Exit status 0 when the
 targets are met, 1 when they are missed, 2 on an error (a plan the
 driver refuses, a missing task). A refused plan is reported in full on stderr: the summary,
 then one line per violation (and warning).
