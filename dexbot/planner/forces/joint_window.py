@@ -118,28 +118,32 @@ def _torque_axes(a_w: Vec) -> Vec:
     return np.column_stack([u1, u2, a])
 
 
-def _joint_maps(P: JointWindowProblem) -> tuple[Vec, Vec]:
+def _joint_axes(P: JointWindowProblem) -> Vec:
+    """(J, n, 3, 3) each joint's torque axes per frame (`_torque_axes` of the world axis)."""
+    return np.array([[_torque_axes(P.R[jt.parent, t] @ jt.axis) for t in range(P.n)]
+                     for jt in P.joints]).reshape(len(P.joints), P.n, 3, 3)
+
+
+def _joint_maps(P: JointWindowProblem, axes: Vec) -> tuple[Vec, Vec]:
     """(J, n, 6, 6) the joint variables' columns in the child's rows (at the joint point
-    about the child's centre of mass), and (J, n, 6, 6) in the parent's rows (negated)."""
+    about the child's centre of mass), and (J, n, 6, 6) in the parent's rows (negated);
+    `axes` from `_joint_axes`."""
     J, n = len(P.joints), P.n
     child, parent = np.zeros((J, n, 6, 6)), np.zeros((J, n, 6, 6))
     for j, jt in enumerate(P.joints):
-        for t in range(n):
-            Rp = P.R[jt.parent, t]
-            x = P.c[jt.parent, t] + Rp @ jt.point_m
-            W = np.zeros((6, 6))
-            W[:3, :3] = np.eye(3)
-            W[3:, 3:] = _torque_axes(Rp @ jt.axis)
-            for out, o, sign in ((child, jt.child, 1.0), (parent, jt.parent, -1.0)):
-                G = np.eye(6)
-                G[3:, :3] = skew(x - P.c[o, t])
-                out[j, t] = sign * G @ W
+        x = P.c[jt.parent] + P.R[jt.parent] @ jt.point_m  # (n, 3) joint points
+        for out, o, sign in ((child, jt.child, 1.0), (parent, jt.parent, -1.0)):
+            out[j, :, :3, :3] = sign * np.eye(3)
+            out[j, :, 3:, 3:] = sign * axes[j]
+            for t in range(n):
+                out[j, t, 3:, :3] = sign * skew(x[t] - P.c[o, t])
     return child, parent
 
 
-def assemble(P: JointWindowProblem) -> dict[str, Vec]:
+def assemble(P: JointWindowProblem, axes: Vec | None = None) -> dict[str, Vec]:
     """Dense H, g, A, lba, uba, lbx, ubx of the window (variables frame-major: each frame's
-    λ of every contact, then its joint variables)."""
+    λ of every contact, then its joint variables); `axes` from `_joint_axes` (computed here
+    if not given)."""
     m, n, J, n_obj = P.F.shape[0], P.n, len(P.joints), P.R.shape[0]
     per = 4 * m + JOINT_VARIABLES * J
     nx = n * per
@@ -179,14 +183,15 @@ def assemble(P: JointWindowProblem) -> dict[str, Vec]:
     A = np.zeros((n * rows, nx))
     lba = np.zeros(n * rows)
     uba = np.zeros(n * rows)
-    child, parent = _joint_maps(P)
+    child, parent = _joint_maps(P, _joint_axes(P) if axes is None else axes)
+    RF = P.R[P.obj] @ P.F  # (m, n, 3, 4) the bases in world
+    Rp = np.einsum("ctij,cj->cti", P.R[P.obj], P.p)  # (m, n, 3) contact points about c_o
+    GF = np.concatenate([RF, np.cross(Rp[:, :, :, None], RF, axis=2)], axis=2)
     for t in range(n):
         r0 = t * rows
         for c in range(m):
             o = int(P.obj[c])
-            R = P.R[o, t]
-            G = np.vstack([np.eye(3), skew(R @ P.p[c])]) @ R
-            A[r0 + 6 * o:r0 + 6 * o + 6, lam(c, t)] = G @ P.F[c, t]
+            A[r0 + 6 * o:r0 + 6 * o + 6, lam(c, t)] = GF[c, t]
             active = bool(np.any(P.free[c, t] > 0.5))
             A[r0 + 6 * n_obj + c, lam(c, t)] = 1.0
             lba[r0 + 6 * n_obj + c] = P.fmin if active else 0.0
@@ -217,6 +222,10 @@ def assemble(P: JointWindowProblem) -> dict[str, Vec]:
 
 
 _SOLVERS: dict[tuple[int, int, str], cs.Function] = {}
+
+EXACT_TOL = 1e-12
+"""A solver's point that meets every equality row to this [N, N·m] is taken as it is (no KKT
+polish: measured on bottle_twist, the polish then moves it by ~1e-13)."""
 
 ACTIVE_TOL = 1e-7
 """A bound or row within this of its limit counts as active when polishing [N, N·m]."""
@@ -302,29 +311,29 @@ def _solve_conic(M: dict[str, Vec], solver: str) -> tuple[Vec, bool, str]:
 
 def solve(P: JointWindowProblem, solver: str = "daqp") -> JointWindowResult:
     """Solve the window; `success` only if the solver succeeded and every object's
-    Newton–Euler rows hold to `ACCEPT_RTOL` relative to 1 + max|b|."""
-    M = assemble(P)
+    Newton–Euler rows hold to `ACCEPT_RTOL` relative to 1 + max|b|. The KKT polish runs only
+    where the solver's point misses an equality row by more than `EXACT_TOL`."""
+    axes = _joint_axes(P)
+    M = assemble(P, axes)
     if solver == "daqp":
         x, ok, status = _solve_daqp(M)
     else:
         x, ok, status = _solve_conic(M, solver)
-    x = polish(M, x)
+    eq = M["lba"] == M["uba"]
+    if not (np.all(np.isfinite(x))
+            and float(np.max(np.abs(M["a"][eq] @ x - M["lba"][eq]), initial=0.0)) <= EXACT_TOL):
+        x = polish(M, x)
     m, n, J, n_obj = P.F.shape[0], P.n, len(P.joints), P.R.shape[0]
     per = 4 * m + JOINT_VARIABLES * J
     X = x.reshape(n, per)
     lam = np.clip(X[:, :4 * m].reshape(n, m, 4).transpose(1, 0, 2), 0.0, None)
-    f_world = np.zeros((m, n, 3))
-    for c in range(m):
-        for t in range(n):
-            f_world[c, t] = P.R[int(P.obj[c]), t] @ P.F[c, t] @ lam[c, t]
+    f_world = np.einsum("ctij,ctj->cti", P.R[P.obj] @ P.F, lam)
     W = X[:, 4 * m:].reshape(n, J, JOINT_VARIABLES).transpose(1, 0, 2)
-    wrench = np.zeros((J, n, 6))
-    for j, jt in enumerate(P.joints):
-        for t in range(n):
-            wrench[j, t, :3] = W[j, t, :3]
-            wrench[j, t, 3:] = _torque_axes(P.R[jt.parent, t] @ jt.axis) @ W[j, t, 3:]
-    rows = (M["a"] @ np.concatenate([np.concatenate([lam[:, t].ravel(), W[:, t].ravel()])
-                                      for t in range(n)])).reshape(n, 6 * n_obj + m)
+    wrench = np.concatenate([W[:, :, :3], np.einsum("jtik,jtk->jti", axes, W[:, :, 3:])],
+                            axis=2)
+    xc = np.concatenate([lam.transpose(1, 0, 2).reshape(n, 4 * m),
+                         W.transpose(1, 0, 2).reshape(n, J * JOINT_VARIABLES)], axis=1).ravel()
+    rows = (M["a"] @ xc).reshape(n, 6 * n_obj + m)
     balance = rows[:, :6 * n_obj].reshape(n, n_obj, 6) - P.b.transpose(1, 0, 2)
     residual = np.abs(balance).max(axis=2).T
     scale = 1.0 + float(np.max(np.abs(P.b)))
