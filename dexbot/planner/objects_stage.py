@@ -17,7 +17,12 @@ from dexbot.errors import InfeasibleWrenchError, PlanningError
 from dexbot.planner.contacts import Contact, ContactState
 from dexbot.planner.force_stage import plan_sticking_again
 from dexbot.planner.forces import ForcePlan, PlanDiagnostics
-from dexbot.planner.forces.joint_window import JointWindowProblem, WindowJoint, solve
+from dexbot.planner.forces.joint_window import (
+    JointWindowProblem,
+    WindowJoint,
+    shifted_start,
+    solve,
+)
 from dexbot.planner.friction import friction_ratio, sliding_basis, static_basis
 from dexbot.planner.newton_euler import external_wrench, required_wrench
 from dexbot.task.model import Task
@@ -78,6 +83,7 @@ class ObjectsForceStage:
         self.applied: dict[str, Vec] = {}
         self.joint_wrench: dict[int, Vec] = {}
         self.fallbacks = 0
+        self._last: tuple[int, Vec] | None = None  # (k, solution) of the last window planned
 
     def _index(self, frames: NDArray[np.int64]) -> NDArray[np.int64]:
         return np.minimum(frames, len(self.b[0]) - 1).astype(np.int64)
@@ -117,7 +123,10 @@ class ObjectsForceStage:
         """One window, anchored at the forces applied at k-1; the fallback solver when the
         first fails; InfeasibleWrenchError when neither balances every object."""
         P = self.problem(k, contacts)
-        res = solve(P, self.solver)
+        start = None
+        if self._last is not None and 0 <= k - self._last[0] <= 1:
+            start = shifted_start(self._last[1], self.n, k - self._last[0])
+        res = solve(P, self.solver, start)
         if not res.success and self.fallback:
             res = solve(P, self.fallback)
             self.fallbacks += int(res.success)
@@ -131,12 +140,11 @@ class ObjectsForceStage:
                 f"joint friction {[j.friction_torque_Nm for j in self.joints]} N·m); the grasp "
                 "is unsuitable for this motion")
         m, n = len(contacts), self.n
-        B = np.zeros((m, n, 3, 4))
+        B = P.R[P.obj] @ P.F  # (m, n, 3, 4) the bases in world
         ratio = np.zeros((m, n))
         for i, c in enumerate(contacts):
             o = int(P.obj[i])
             for t in range(n):
-                B[i, t] = P.R[o, t] @ P.F[i, t]
                 if P.static[i, t] > 0.5:
                     ratio[i, t] = friction_ratio(P.F[i, t] @ res.lam[i, t], c.push,
                                                  float(self.mu[o]), c.tangent)
@@ -154,6 +162,8 @@ class ObjectsForceStage:
         self.applied = {c.id: P.R[int(P.obj[i]), 0].T @ res.f_world[i, 0]
                         for i, c in enumerate(contacts)}
         self.joint_wrench[k] = res.joint_wrench[:, 0].copy()
+        if res.x is not None:
+            self._last = (k, res.x)
         return plan
 
     def plan(self, k: int, contacts: list[Contact], q: Vec | None = None

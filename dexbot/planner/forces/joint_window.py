@@ -100,7 +100,8 @@ class JointWindowResult:
     """A solve: λ (m, n, 4), hand forces f_world (m, n, 3) [N], each joint's wrench on its
     child (J, n, 6) [force N, torque N·m, world, at the joint point], the friction torque τ_f
     (J, n) [N·m], the largest Newton–Euler residual per object and frame (n_obj, n) and the
-    solver's status."""
+    solver's status; x the solution vector (frame-major, as `assemble`), a warm start for the
+    next window."""
 
     success: bool
     lam: Vec
@@ -109,6 +110,7 @@ class JointWindowResult:
     friction_torque: Vec
     residual: Vec
     status: str
+    x: Vec | None = None
 
 
 def _torque_axes(a_w: Vec) -> Vec:
@@ -270,9 +272,10 @@ def polish(M: dict[str, Vec], x: Vec) -> Vec:
     return y
 
 
-def _solve_daqp(M: dict[str, Vec]) -> tuple[Vec, bool, str]:
+def _solve_daqp(M: dict[str, Vec], start: Vec | None = None) -> tuple[Vec, bool, str]:
     """DAQP through its own Python interface (dense; the λ fixed at zero removed), as
-    `window_qp.DaqpWindowQP` does below its least-distance size."""
+    `window_qp.DaqpWindowQP` does below its least-distance size; `start` (full length) its
+    primal warm start (DAQP takes its initial active set from it)."""
     import daqp
 
     from dexbot.planner.forces.window_qp import DAQP_EQUALITY, DAQP_INF, DAQP_OPTIONS
@@ -284,8 +287,10 @@ def _solve_daqp(M: dict[str, Vec]) -> tuple[Vec, bool, str]:
     bl = np.maximum(np.concatenate([lbx[keep], M["lba"]]), -DAQP_INF)
     sense = np.where(bu == bl, DAQP_EQUALITY, 0).astype(np.intc)
     H = np.ascontiguousarray(M["h"][np.ix_(keep, keep)])
+    warm = ({} if start is None or start.size != lbx.size or not np.all(np.isfinite(start))
+            else {"primal_start": np.ascontiguousarray(start[keep])})
     y, _, flag, _ = daqp.solve(H, np.ascontiguousarray(M["g"][keep]), A, bu, bl, sense,
-                               **DAQP_OPTIONS, iter_limit=3 * keep.size + 50)
+                               **DAQP_OPTIONS, iter_limit=3 * keep.size + 50, **warm)
     x = np.zeros(len(lbx))
     x[keep] = y
     return x, flag == 1, f"daqp exit flag {flag}"
@@ -309,14 +314,16 @@ def _solve_conic(M: dict[str, Vec], solver: str) -> tuple[Vec, bool, str]:
             str(stats.get("return_status", "")))
 
 
-def solve(P: JointWindowProblem, solver: str = "daqp") -> JointWindowResult:
+def solve(P: JointWindowProblem, solver: str = "daqp", start: Vec | None = None
+          ) -> JointWindowResult:
     """Solve the window; `success` only if the solver succeeded and every object's
     Newton–Euler rows hold to `ACCEPT_RTOL` relative to 1 + max|b|. The KKT polish runs only
-    where the solver's point misses an equality row by more than `EXACT_TOL`."""
+    where the solver's point misses an equality row by more than `EXACT_TOL`. `start`: a
+    warm start for DAQP (`shifted_start`; ignored where its size does not fit)."""
     axes = _joint_axes(P)
     M = assemble(P, axes)
     if solver == "daqp":
-        x, ok, status = _solve_daqp(M)
+        x, ok, status = _solve_daqp(M, start)
     else:
         x, ok, status = _solve_conic(M, solver)
     eq = M["lba"] == M["uba"]
@@ -338,4 +345,11 @@ def solve(P: JointWindowProblem, solver: str = "daqp") -> JointWindowResult:
     residual = np.abs(balance).max(axis=2).T
     scale = 1.0 + float(np.max(np.abs(P.b)))
     ok = ok and float(residual.max(initial=0.0)) <= ACCEPT_RTOL * scale
-    return JointWindowResult(ok, lam, f_world, wrench, W[:, :, 5].copy(), residual, status)
+    return JointWindowResult(ok, lam, f_world, wrench, W[:, :, 5].copy(), residual, status, x)
+
+
+def shifted_start(x: Vec, n: int, shift: int) -> Vec:
+    """A window's solution `x` (n frames, frame-major) moved `shift` frames on: the later
+    frames first, the last frame repeated (DAQP's warm start for the next window)."""
+    X = x.reshape(n, -1)
+    return np.concatenate([X[shift:], np.repeat(X[-1:], min(shift, n), axis=0)]).ravel()
