@@ -286,14 +286,16 @@ class MultiPlanner:
             progress(0, self.n_frames)
         n_restuck = 0
         self._frame_times: list[float] = []
+        self._frame_cpu: list[float] = []
         for k in range(1, self.n_frames):
-            t_frame = time.perf_counter()
+            t_frame, cpu_frame = time.perf_counter(), time.thread_time()
             plan, restuck = forces.plan(k, [c for r in self.runs for c in r.contacts], None)
             force_t = time.perf_counter() - t_frame
             n_restuck += restuck
             for r, part in zip(self.runs, self._split(plan).values(), strict=True):
                 self._synthesise(r, k, part, w_u, w_q, force_t)
             self._frame_times.append(time.perf_counter() - t_frame)
+            self._frame_cpu.append(time.thread_time() - cpu_frame)
             if progress is not None:
                 progress(k, self.n_frames)
         return self._result(plan0, n_restuck, forces, time.perf_counter() - t_start)
@@ -393,6 +395,8 @@ class MultiPlanner:
                 wrist_mode=r.wrist.mode)
         built = sum(rec.build_time_s for r in self.runs for rec in r.records)
         steady = (sum(self._frame_times) - built) / max(len(self._frame_times), 1)
+        built_frames = {rec.frame for r in self.runs for rec in r.records[1:] if rec.build_time_s}
+        cpu = [c for k, c in enumerate(self._frame_cpu, start=1) if k not in built_frames]
         wrenches = getattr(forces, "joint_wrench", {})
         joint_wrench = np.array([wrenches.get(k, np.full((len(self.task.joints), 6), np.nan))
                                  for k in range(self.n_frames)]).reshape(
@@ -402,6 +406,7 @@ class MultiPlanner:
             joint_wrench=joint_wrench,
             stats={"frames": self.n_frames, "total_time_s": total,
                    "frame_time_s_mean": float(steady),
+                   "frame_cpu_s_mean": float(np.mean(cpu)) if cpu else 0.0,
                    "contacts_initial": sum(r.n_initial for r in self.runs),
                    "contacts_added": sum(r.n_added for r in self.runs),
                    "max_residual": max(h.stats["max_residual"] for h in out.values()),

@@ -150,76 +150,73 @@ def assemble(P: JointWindowProblem, axes: Vec | None = None) -> dict[str, Vec]:
     per = 4 * m + JOINT_VARIABLES * J
     nx = n * per
 
-    def lam(c: int, t: int) -> slice:
-        return slice(t * per + 4 * c, t * per + 4 * c + 4)
+    tt = np.arange(n)
 
-    def wj(j: int, t: int) -> slice:
-        s = t * per + 4 * m + JOINT_VARIABLES * j
+    def lam(c: int) -> slice:
+        """Contact c's λ within a frame's variables."""
+        return slice(4 * c, 4 * c + 4)
+
+    def wj(j: int) -> slice:
+        """Joint j's variables within a frame's variables."""
+        s = 4 * m + JOINT_VARIABLES * j
         return slice(s, s + JOINT_VARIABLES)
 
-    # Eq. 3 as ‖D x − d‖², plus the regularisers
+    # Eq. 3 as ‖D x − d‖², plus the regularisers (views by frame: rows (t, c, xyz), columns
+    # (t, per-frame variable))
     D = np.zeros((3 * m * n, nx))
     d = np.zeros(3 * m * n)
+    D5, d3 = D.reshape(n, m, 3, n, per), d.reshape(n, m, 3)
     for c in range(m):
-        for t in range(n):
-            r = slice(3 * (t * m + c), 3 * (t * m + c) + 3)
-            D[r, lam(c, t)] = P.F[c, t]
-            if t == 0:
-                d[r] = P.f_prev[c]
-            else:
-                D[r, lam(c, t - 1)] = -P.F[c, t - 1]
+        D5[tt, c, :, tt, lam(c)] = P.F[c]
+        D5[tt[1:], c, :, tt[:-1], lam(c)] = -P.F[c, :-1]
+        d3[0, c] = P.f_prev[c]
     H = 2 * D.T @ D
     g = -2 * D.T @ d
+    H4 = H.reshape(n, per, n, per)
     reg_static = REGULARISATION * np.outer(NULL_VECTOR, NULL_VECTOR)
     for c in range(m):
-        for t in range(n):
-            s = lam(c, t)
-            H[s, s] += 2 * (P.static[c, t] * reg_static
-                            + (1 - P.static[c, t]) * REGULARISATION * np.diag(1 - P.free[c, t]))
+        st = P.static[c][:, None, None]
+        H4[tt, lam(c), tt, lam(c)] += 2 * (st * reg_static + ((1 - st) * REGULARISATION)
+                                           * (np.eye(4) * (1 - P.free[c])[:, None, :]))
     for j in range(J):
-        for t in range(n):
-            s = wj(j, t)
-            H[s, s] += 2 * REGULARISATION * np.eye(JOINT_VARIABLES)
+        H4[tt, wj(j), tt, wj(j)] += 2 * REGULARISATION * np.eye(JOINT_VARIABLES)
     # rows: per frame, 6 per object, then one grip row per contact
     rows = 6 * n_obj + m
     A = np.zeros((n * rows, nx))
     lba = np.zeros(n * rows)
     uba = np.zeros(n * rows)
+    A4, lba2, uba2 = A.reshape(n, rows, n, per), lba.reshape(n, rows), uba.reshape(n, rows)
     child, parent = _joint_maps(P, _joint_axes(P) if axes is None else axes)
     RF = P.R[P.obj] @ P.F  # (m, n, 3, 4) the bases in world
     Rp = np.einsum("ctij,cj->cti", P.R[P.obj], P.p)  # (m, n, 3) contact points about c_o
     GF = np.concatenate([RF, np.cross(Rp[:, :, :, None], RF, axis=2)], axis=2)
-    for t in range(n):
-        r0 = t * rows
-        for c in range(m):
-            o = int(P.obj[c])
-            A[r0 + 6 * o:r0 + 6 * o + 6, lam(c, t)] = GF[c, t]
-            active = bool(np.any(P.free[c, t] > 0.5))
-            A[r0 + 6 * n_obj + c, lam(c, t)] = 1.0
-            lba[r0 + 6 * n_obj + c] = P.fmin if active else 0.0
-            uba[r0 + 6 * n_obj + c] = P.fmax
-        for j, jt in enumerate(P.joints):
-            A[r0 + 6 * jt.child:r0 + 6 * jt.child + 6, wj(j, t)] += child[j, t]
-            A[r0 + 6 * jt.parent:r0 + 6 * jt.parent + 6, wj(j, t)] += parent[j, t]
-        for o in range(n_obj):
-            lba[r0 + 6 * o:r0 + 6 * o + 6] = P.b[o, t]
-            uba[r0 + 6 * o:r0 + 6 * o + 6] = P.b[o, t]
+    for c in range(m):
+        o, grip = int(P.obj[c]), 6 * n_obj + c
+        A4[tt, 6 * o:6 * o + 6, tt, lam(c)] = GF[c]
+        A4[tt, grip, tt, lam(c)] = 1.0
+        lba2[:, grip] = np.where(np.any(P.free[c] > 0.5, axis=1), P.fmin, 0.0)
+        uba2[:, grip] = P.fmax
+    for j, jt in enumerate(P.joints):
+        A4[tt, 6 * jt.child:6 * jt.child + 6, tt, wj(j)] += child[j]
+        A4[tt, 6 * jt.parent:6 * jt.parent + 6, tt, wj(j)] += parent[j]
+    for o in range(n_obj):
+        lba2[:, 6 * o:6 * o + 6] = P.b[o]
+        uba2[:, 6 * o:6 * o + 6] = P.b[o]
     lbx = np.zeros(nx)
     ubx = np.full(nx, np.inf)
+    lbx2, ubx2 = lbx.reshape(n, per), ubx.reshape(n, per)
     for c in range(m):
-        for t in range(n):
-            ubx[lam(c, t)] = np.where(P.free[c, t] > 0.5, np.inf, 0.0)
+        ubx2[:, lam(c)] = np.where(P.free[c] > 0.5, np.inf, 0.0)
     for j, jt in enumerate(P.joints):
+        lbx2[:, wj(j)] = -np.inf
+        tau = wj(j).stop - 1
         for t in range(n):
-            s = wj(j, t)
-            lbx[s] = -np.inf
-            ubx[s] = np.inf
             rate = float(P.joint_rate[j, t])
             if abs(rate) > SLIDING_RATE_RAD_S:  # turning: kinetic friction opposes the turn
-                lbx[s.stop - 1] = ubx[s.stop - 1] = -np.sign(rate) * jt.friction_torque_Nm
+                lbx2[t, tau] = ubx2[t, tau] = -np.sign(rate) * jt.friction_torque_Nm
             else:  # at rest relative to the parent: static friction within its bound
-                lbx[s.stop - 1] = -jt.friction_torque_Nm
-                ubx[s.stop - 1] = jt.friction_torque_Nm
+                lbx2[t, tau] = -jt.friction_torque_Nm
+                ubx2[t, tau] = jt.friction_torque_Nm
     return {"h": H, "g": g, "a": A, "lba": lba, "uba": uba, "lbx": lbx, "ubx": ubx}
 
 
