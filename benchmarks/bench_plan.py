@@ -56,7 +56,8 @@ def main() -> None:
           f"{'ipopt':>5} "
           f"{'cvx':>4} {'qp fb':>5} {'startup s':>9} {'compile s':>9} {'C':>3} {'added':>5} "
           f"{'residual':>9}")
-    fps_all, rt_all = [], []
+    fps_all: list[float] = []
+    rt_all: list[float] = []
     for name in names:
         cache = SynthesizerCache()
         try:
