@@ -100,7 +100,8 @@ class JointWindowResult:
     """A solve: λ (m, n, 4), hand forces f_world (m, n, 3) [N], each joint's wrench on its
     child (J, n, 6) [force N, torque N·m, world, at the joint point], the friction torque τ_f
     (J, n) [N·m], the largest Newton–Euler residual per object and frame (n_obj, n) and the
-    solver's status."""
+    solver's status; x the solution vector (frame-major, as `assemble`), a warm start for the
+    next window."""
 
     success: bool
     lam: Vec
@@ -109,6 +110,7 @@ class JointWindowResult:
     friction_torque: Vec
     residual: Vec
     status: str
+    x: Vec | None = None
 
 
 def _torque_axes(a_w: Vec) -> Vec:
@@ -118,105 +120,111 @@ def _torque_axes(a_w: Vec) -> Vec:
     return np.column_stack([u1, u2, a])
 
 
-def _joint_maps(P: JointWindowProblem) -> tuple[Vec, Vec]:
+def _joint_axes(P: JointWindowProblem) -> Vec:
+    """(J, n, 3, 3) each joint's torque axes per frame (`_torque_axes` of the world axis)."""
+    return np.array([[_torque_axes(P.R[jt.parent, t] @ jt.axis) for t in range(P.n)]
+                     for jt in P.joints]).reshape(len(P.joints), P.n, 3, 3)
+
+
+def _joint_maps(P: JointWindowProblem, axes: Vec) -> tuple[Vec, Vec]:
     """(J, n, 6, 6) the joint variables' columns in the child's rows (at the joint point
-    about the child's centre of mass), and (J, n, 6, 6) in the parent's rows (negated)."""
+    about the child's centre of mass), and (J, n, 6, 6) in the parent's rows (negated);
+    `axes` from `_joint_axes`."""
     J, n = len(P.joints), P.n
     child, parent = np.zeros((J, n, 6, 6)), np.zeros((J, n, 6, 6))
     for j, jt in enumerate(P.joints):
-        for t in range(n):
-            Rp = P.R[jt.parent, t]
-            x = P.c[jt.parent, t] + Rp @ jt.point_m
-            W = np.zeros((6, 6))
-            W[:3, :3] = np.eye(3)
-            W[3:, 3:] = _torque_axes(Rp @ jt.axis)
-            for out, o, sign in ((child, jt.child, 1.0), (parent, jt.parent, -1.0)):
-                G = np.eye(6)
-                G[3:, :3] = skew(x - P.c[o, t])
-                out[j, t] = sign * G @ W
+        x = P.c[jt.parent] + P.R[jt.parent] @ jt.point_m  # (n, 3) joint points
+        for out, o, sign in ((child, jt.child, 1.0), (parent, jt.parent, -1.0)):
+            out[j, :, :3, :3] = sign * np.eye(3)
+            out[j, :, 3:, 3:] = sign * axes[j]
+            for t in range(n):
+                out[j, t, 3:, :3] = sign * skew(x[t] - P.c[o, t])
     return child, parent
 
 
-def assemble(P: JointWindowProblem) -> dict[str, Vec]:
+def assemble(P: JointWindowProblem, axes: Vec | None = None) -> dict[str, Vec]:
     """Dense H, g, A, lba, uba, lbx, ubx of the window (variables frame-major: each frame's
-    λ of every contact, then its joint variables)."""
+    λ of every contact, then its joint variables); `axes` from `_joint_axes` (computed here
+    if not given)."""
     m, n, J, n_obj = P.F.shape[0], P.n, len(P.joints), P.R.shape[0]
     per = 4 * m + JOINT_VARIABLES * J
     nx = n * per
 
-    def lam(c: int, t: int) -> slice:
-        return slice(t * per + 4 * c, t * per + 4 * c + 4)
+    tt = np.arange(n)
 
-    def wj(j: int, t: int) -> slice:
-        s = t * per + 4 * m + JOINT_VARIABLES * j
+    def lam(c: int) -> slice:
+        """Contact c's λ within a frame's variables."""
+        return slice(4 * c, 4 * c + 4)
+
+    def wj(j: int) -> slice:
+        """Joint j's variables within a frame's variables."""
+        s = 4 * m + JOINT_VARIABLES * j
         return slice(s, s + JOINT_VARIABLES)
 
-    # Eq. 3 as ‖D x − d‖², plus the regularisers
+    # Eq. 3 as ‖D x − d‖², plus the regularisers (views by frame: rows (t, c, xyz), columns
+    # (t, per-frame variable))
     D = np.zeros((3 * m * n, nx))
     d = np.zeros(3 * m * n)
+    D5, d3 = D.reshape(n, m, 3, n, per), d.reshape(n, m, 3)
     for c in range(m):
-        for t in range(n):
-            r = slice(3 * (t * m + c), 3 * (t * m + c) + 3)
-            D[r, lam(c, t)] = P.F[c, t]
-            if t == 0:
-                d[r] = P.f_prev[c]
-            else:
-                D[r, lam(c, t - 1)] = -P.F[c, t - 1]
+        D5[tt, c, :, tt, lam(c)] = P.F[c]
+        D5[tt[1:], c, :, tt[:-1], lam(c)] = -P.F[c, :-1]
+        d3[0, c] = P.f_prev[c]
     H = 2 * D.T @ D
     g = -2 * D.T @ d
+    H4 = H.reshape(n, per, n, per)
     reg_static = REGULARISATION * np.outer(NULL_VECTOR, NULL_VECTOR)
     for c in range(m):
-        for t in range(n):
-            s = lam(c, t)
-            H[s, s] += 2 * (P.static[c, t] * reg_static
-                            + (1 - P.static[c, t]) * REGULARISATION * np.diag(1 - P.free[c, t]))
+        st = P.static[c][:, None, None]
+        H4[tt, lam(c), tt, lam(c)] += 2 * (st * reg_static + ((1 - st) * REGULARISATION)
+                                           * (np.eye(4) * (1 - P.free[c])[:, None, :]))
     for j in range(J):
-        for t in range(n):
-            s = wj(j, t)
-            H[s, s] += 2 * REGULARISATION * np.eye(JOINT_VARIABLES)
+        H4[tt, wj(j), tt, wj(j)] += 2 * REGULARISATION * np.eye(JOINT_VARIABLES)
     # rows: per frame, 6 per object, then one grip row per contact
     rows = 6 * n_obj + m
     A = np.zeros((n * rows, nx))
     lba = np.zeros(n * rows)
     uba = np.zeros(n * rows)
-    child, parent = _joint_maps(P)
-    for t in range(n):
-        r0 = t * rows
-        for c in range(m):
-            o = int(P.obj[c])
-            R = P.R[o, t]
-            G = np.vstack([np.eye(3), skew(R @ P.p[c])]) @ R
-            A[r0 + 6 * o:r0 + 6 * o + 6, lam(c, t)] = G @ P.F[c, t]
-            active = bool(np.any(P.free[c, t] > 0.5))
-            A[r0 + 6 * n_obj + c, lam(c, t)] = 1.0
-            lba[r0 + 6 * n_obj + c] = P.fmin if active else 0.0
-            uba[r0 + 6 * n_obj + c] = P.fmax
-        for j, jt in enumerate(P.joints):
-            A[r0 + 6 * jt.child:r0 + 6 * jt.child + 6, wj(j, t)] += child[j, t]
-            A[r0 + 6 * jt.parent:r0 + 6 * jt.parent + 6, wj(j, t)] += parent[j, t]
-        for o in range(n_obj):
-            lba[r0 + 6 * o:r0 + 6 * o + 6] = P.b[o, t]
-            uba[r0 + 6 * o:r0 + 6 * o + 6] = P.b[o, t]
+    A4, lba2, uba2 = A.reshape(n, rows, n, per), lba.reshape(n, rows), uba.reshape(n, rows)
+    child, parent = _joint_maps(P, _joint_axes(P) if axes is None else axes)
+    RF = P.R[P.obj] @ P.F  # (m, n, 3, 4) the bases in world
+    Rp = np.einsum("ctij,cj->cti", P.R[P.obj], P.p)  # (m, n, 3) contact points about c_o
+    GF = np.concatenate([RF, np.cross(Rp[:, :, :, None], RF, axis=2)], axis=2)
+    for c in range(m):
+        o, grip = int(P.obj[c]), 6 * n_obj + c
+        A4[tt, 6 * o:6 * o + 6, tt, lam(c)] = GF[c]
+        A4[tt, grip, tt, lam(c)] = 1.0
+        lba2[:, grip] = np.where(np.any(P.free[c] > 0.5, axis=1), P.fmin, 0.0)
+        uba2[:, grip] = P.fmax
+    for j, jt in enumerate(P.joints):
+        A4[tt, 6 * jt.child:6 * jt.child + 6, tt, wj(j)] += child[j]
+        A4[tt, 6 * jt.parent:6 * jt.parent + 6, tt, wj(j)] += parent[j]
+    for o in range(n_obj):
+        lba2[:, 6 * o:6 * o + 6] = P.b[o]
+        uba2[:, 6 * o:6 * o + 6] = P.b[o]
     lbx = np.zeros(nx)
     ubx = np.full(nx, np.inf)
+    lbx2, ubx2 = lbx.reshape(n, per), ubx.reshape(n, per)
     for c in range(m):
-        for t in range(n):
-            ubx[lam(c, t)] = np.where(P.free[c, t] > 0.5, np.inf, 0.0)
+        ubx2[:, lam(c)] = np.where(P.free[c] > 0.5, np.inf, 0.0)
     for j, jt in enumerate(P.joints):
+        lbx2[:, wj(j)] = -np.inf
+        tau = wj(j).stop - 1
         for t in range(n):
-            s = wj(j, t)
-            lbx[s] = -np.inf
-            ubx[s] = np.inf
             rate = float(P.joint_rate[j, t])
             if abs(rate) > SLIDING_RATE_RAD_S:  # turning: kinetic friction opposes the turn
-                lbx[s.stop - 1] = ubx[s.stop - 1] = -np.sign(rate) * jt.friction_torque_Nm
+                lbx2[t, tau] = ubx2[t, tau] = -np.sign(rate) * jt.friction_torque_Nm
             else:  # at rest relative to the parent: static friction within its bound
-                lbx[s.stop - 1] = -jt.friction_torque_Nm
-                ubx[s.stop - 1] = jt.friction_torque_Nm
+                lbx2[t, tau] = -jt.friction_torque_Nm
+                ubx2[t, tau] = jt.friction_torque_Nm
     return {"h": H, "g": g, "a": A, "lba": lba, "uba": uba, "lbx": lbx, "ubx": ubx}
 
 
 _SOLVERS: dict[tuple[int, int, str], cs.Function] = {}
+
+EXACT_TOL = 1e-12
+"""A solver's point that meets every equality row to this [N, N·m] is taken as it is (no KKT
+polish: measured on bottle_twist, the polish then moves it by ~1e-13)."""
 
 ACTIVE_TOL = 1e-7
 """A bound or row within this of its limit counts as active when polishing [N, N·m]."""
@@ -261,9 +269,10 @@ def polish(M: dict[str, Vec], x: Vec) -> Vec:
     return y
 
 
-def _solve_daqp(M: dict[str, Vec]) -> tuple[Vec, bool, str]:
+def _solve_daqp(M: dict[str, Vec], start: Vec | None = None) -> tuple[Vec, bool, str]:
     """DAQP through its own Python interface (dense; the λ fixed at zero removed), as
-    `window_qp.DaqpWindowQP` does below its least-distance size."""
+    `window_qp.DaqpWindowQP` does below its least-distance size; `start` (full length) its
+    primal warm start (DAQP takes its initial active set from it)."""
     import daqp
 
     from dexbot.planner.forces.window_qp import DAQP_EQUALITY, DAQP_INF, DAQP_OPTIONS
@@ -275,8 +284,10 @@ def _solve_daqp(M: dict[str, Vec]) -> tuple[Vec, bool, str]:
     bl = np.maximum(np.concatenate([lbx[keep], M["lba"]]), -DAQP_INF)
     sense = np.where(bu == bl, DAQP_EQUALITY, 0).astype(np.intc)
     H = np.ascontiguousarray(M["h"][np.ix_(keep, keep)])
+    warm = ({} if start is None or start.size != lbx.size or not np.all(np.isfinite(start))
+            else {"primal_start": np.ascontiguousarray(start[keep])})
     y, _, flag, _ = daqp.solve(H, np.ascontiguousarray(M["g"][keep]), A, bu, bl, sense,
-                               **DAQP_OPTIONS, iter_limit=3 * keep.size + 50)
+                               **DAQP_OPTIONS, iter_limit=3 * keep.size + 50, **warm)
     x = np.zeros(len(lbx))
     x[keep] = y
     return x, flag == 1, f"daqp exit flag {flag}"
@@ -300,33 +311,42 @@ def _solve_conic(M: dict[str, Vec], solver: str) -> tuple[Vec, bool, str]:
             str(stats.get("return_status", "")))
 
 
-def solve(P: JointWindowProblem, solver: str = "daqp") -> JointWindowResult:
+def solve(P: JointWindowProblem, solver: str = "daqp", start: Vec | None = None
+          ) -> JointWindowResult:
     """Solve the window; `success` only if the solver succeeded and every object's
-    Newton–Euler rows hold to `ACCEPT_RTOL` relative to 1 + max|b|."""
-    M = assemble(P)
+    Newton–Euler rows hold to `ACCEPT_RTOL` relative to 1 + max|b|. The KKT polish runs only
+    where the solver's point misses an equality row by more than `EXACT_TOL`. `start`: a
+    warm start for DAQP (`shifted_start`; ignored where its size does not fit)."""
+    axes = _joint_axes(P)
+    M = assemble(P, axes)
     if solver == "daqp":
-        x, ok, status = _solve_daqp(M)
+        x, ok, status = _solve_daqp(M, start)
     else:
         x, ok, status = _solve_conic(M, solver)
-    x = polish(M, x)
+    eq = M["lba"] == M["uba"]
+    if not (np.all(np.isfinite(x))
+            and float(np.max(np.abs(M["a"][eq] @ x - M["lba"][eq]), initial=0.0)) <= EXACT_TOL):
+        x = polish(M, x)
     m, n, J, n_obj = P.F.shape[0], P.n, len(P.joints), P.R.shape[0]
     per = 4 * m + JOINT_VARIABLES * J
     X = x.reshape(n, per)
     lam = np.clip(X[:, :4 * m].reshape(n, m, 4).transpose(1, 0, 2), 0.0, None)
-    f_world = np.zeros((m, n, 3))
-    for c in range(m):
-        for t in range(n):
-            f_world[c, t] = P.R[int(P.obj[c]), t] @ P.F[c, t] @ lam[c, t]
+    f_world = np.einsum("ctij,ctj->cti", P.R[P.obj] @ P.F, lam)
     W = X[:, 4 * m:].reshape(n, J, JOINT_VARIABLES).transpose(1, 0, 2)
-    wrench = np.zeros((J, n, 6))
-    for j, jt in enumerate(P.joints):
-        for t in range(n):
-            wrench[j, t, :3] = W[j, t, :3]
-            wrench[j, t, 3:] = _torque_axes(P.R[jt.parent, t] @ jt.axis) @ W[j, t, 3:]
-    rows = (M["a"] @ np.concatenate([np.concatenate([lam[:, t].ravel(), W[:, t].ravel()])
-                                      for t in range(n)])).reshape(n, 6 * n_obj + m)
+    wrench = np.concatenate([W[:, :, :3], np.einsum("jtik,jtk->jti", axes, W[:, :, 3:])],
+                            axis=2)
+    xc = np.concatenate([lam.transpose(1, 0, 2).reshape(n, 4 * m),
+                         W.transpose(1, 0, 2).reshape(n, J * JOINT_VARIABLES)], axis=1).ravel()
+    rows = (M["a"] @ xc).reshape(n, 6 * n_obj + m)
     balance = rows[:, :6 * n_obj].reshape(n, n_obj, 6) - P.b.transpose(1, 0, 2)
     residual = np.abs(balance).max(axis=2).T
     scale = 1.0 + float(np.max(np.abs(P.b)))
     ok = ok and float(residual.max(initial=0.0)) <= ACCEPT_RTOL * scale
-    return JointWindowResult(ok, lam, f_world, wrench, W[:, :, 5].copy(), residual, status)
+    return JointWindowResult(ok, lam, f_world, wrench, W[:, :, 5].copy(), residual, status, x)
+
+
+def shifted_start(x: Vec, n: int, shift: int) -> Vec:
+    """A window's solution `x` (n frames, frame-major) moved `shift` frames on: the later
+    frames first, the last frame repeated (DAQP's warm start for the next window)."""
+    X = x.reshape(n, -1)
+    return np.concatenate([X[shift:], np.repeat(X[-1:], min(shift, n), axis=0)]).ravel()
