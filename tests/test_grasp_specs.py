@@ -21,7 +21,10 @@ from dexbot.task import task_from_dict
 
 REPO = Path(__file__).resolve().parents[1]
 CONFIGS = REPO / "configs"
-ALL_SPECS = sorted((CONFIGS / "grasps").glob("*.yaml"))
+TASK_SPECS = [p for p in sorted((CONFIGS / "grasps").glob("*.yaml"))
+              if "hands" in yaml.safe_load(p.read_text())]
+"""Task specs of several hands (tests/test_grasp_task_specs.py)."""
+ALL_SPECS = [p for p in sorted((CONFIGS / "grasps").glob("*.yaml")) if p not in TASK_SPECS]
 SPECS = [p for p in ALL_SPECS if (CONFIGS / p.name).is_file()]
 """Specs of single-hand tasks: `dexbot grasp` writes the whole task."""
 HAND_SPECS = [p for p in ALL_SPECS if p not in SPECS]
@@ -39,13 +42,16 @@ def _spec(name: str) -> dict:
 
 
 def test_every_bundled_task_has_a_grasp_spec():
-    """A spec per single-hand task, a spec per hand of a task of several hands."""
+    """A spec per single-hand task, a spec per hand of a task of several hands and a task
+    spec naming them."""
     expected = set()
     for path in CONFIGS.glob("*.yaml"):
         raw = yaml.safe_load(path.read_text())
         roles = [h["role"] for h in raw["hands"]] if "hands" in raw else [None]
         expected |= {path.stem if r is None else f"{path.stem}_{r}" for r in roles}
     assert {p.stem for p in ALL_SPECS} == expected
+    assert {p.stem for p in TASK_SPECS} == {
+        p.stem for p in CONFIGS.glob("*.yaml") if "hands" in yaml.safe_load(p.read_text())}
 
 
 @pytest.mark.parametrize("spec", HAND_SPECS, ids=[p.stem for p in HAND_SPECS])

@@ -683,24 +683,46 @@ def make_task(spec: dict, base_dir: Path | str | None = None,
     return make_grasp(spec, hand, "<grasp spec>", anchor).task
 
 
+def hand_relative_to(hand: dict, out: Path) -> dict:
+    """A task's hand mapping with a hand given as an absolute folder made relative to the
+    folder of the task file `out`."""
+    name = hand["name"]
+    if not Path(name).is_absolute():
+        return hand
+    rel = os.path.relpath(name, Path(out).resolve().parent)
+    return {**hand, "name": rel if rel.startswith(".") else f"./{rel}"}
+
+
+def made_by_header(spec_path: Path | None, how: str, what: str) -> str:
+    """The written task's first comment lines: the command that made it (the spec's path from
+    the working directory where it is below it)."""
+    if spec_path is None:
+        return ""
+    rel = os.path.relpath(Path(spec_path).resolve(), Path.cwd())
+    shown = rel if not rel.startswith("..") else str(Path(spec_path).resolve())
+    return (f"Made by `dexbot grasp {Path(shown).as_posix()}` ({how}):\n"
+            f"edit {what} and run it again.")
+
+
+def write_atomically(text: str, out: Path) -> Path:
+    """Write `text` to a temporary file beside `out` and rename it over `out` (a reader never
+    sees a partial task; a failed write leaves no temporary file)."""
+    out = Path(out)
+    tmp = out.with_name(out.name + ".partial")
+    try:
+        tmp.write_text(text)
+        os.replace(tmp, out)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+    return out
+
+
 def write_task(result: GraspResult, out: Path, spec_path: Path | None = None) -> Path:
     """Write the task YAML to `out` atomically; a hand given as a folder is written as a path
     relative to `out`'s folder. With the spec's path, the file's first line says how it was
     made."""
-    out = Path(out)
     wrapped = dict(result.wrapped)
-    name = wrapped["hand"]["name"]
-    if Path(name).is_absolute():
-        rel = os.path.relpath(name, out.resolve().parent)
-        wrapped["hand"] = {**wrapped["hand"], "name": rel if rel.startswith(".") else f"./{rel}"}
-    header = ""
-    if spec_path is not None:
-        rel = os.path.relpath(Path(spec_path).resolve(), Path.cwd())
-        shown = rel if not rel.startswith("..") else str(Path(spec_path).resolve())
-        header = (f"Made by `dexbot grasp {Path(shown).as_posix()}` (grasp by IK):\n"
-                  "edit the spec and run it again.")
-    text = task_text(wrapped, header)
-    tmp = out.with_name(out.name + ".partial")
-    tmp.write_text(text)
-    os.replace(tmp, out)
-    return out
+    wrapped["hand"] = hand_relative_to(wrapped["hand"], out)
+    header = made_by_header(spec_path, "grasp by IK", "the spec")
+    return write_atomically(task_text(wrapped, header), out)
