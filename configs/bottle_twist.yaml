@@ -1,7 +1,7 @@
-# The paper's bimanual showcase (Liu 2009, Fig. 6; issue 15): each hand's grasp made by `dexbot
-# grasp` from its own spec (configs/grasps/bottle_twist_left.yaml, _right.yaml: the bottle and
-# the lid at their world poses), composed here with the joint and the right wrist's keyframes
-# (docs/scenarios.md, "Several hands and objects").
+# The paper's bimanual showcase (Liu 2009, Fig. 6; issue 15), as `dexbot grasp
+# configs/grasps/bottle_twist.yaml` writes it (comments added): each hand's grasp from its own spec
+# (bottle_twist_left.yaml, _right.yaml), the right wrist's keyframes following the lid
+# (follow_joint: thread; docs/scenarios.md, "Several hands and objects").
 name: bottle_twist
 description: |
   A left LEAP Hand holds a 100 g bottle upright in the air with a tripod low on its side, palm up

@@ -1,6 +1,6 @@
-# Two hands, one object (issue 15): each hand's grasp made by `dexbot grasp` from its own spec
-# (configs/grasps/carry_box_two_hands_right.yaml, _left.yaml: the same box at the same world pose);
-# the hands, grasps and the box in the world frame composed here (docs/scenarios.md).
+# Two hands, one object (issue 15), as `dexbot grasp configs/grasps/carry_box_two_hands.yaml`
+# writes it (comments added): each hand's grasp from its own spec (carry_box_two_hands_right.yaml,
+# _left.yaml: the same box at the same world pose; docs/scenarios.md, "Several hands and objects").
 name: carry_box_two_hands
 description: |
   A right and a left LEAP Hand carry a 250 g box, 30 cm long, between them:

@@ -1,5 +1,6 @@
-# Grasp spec of the right hand of configs/bottle_twist.yaml: `dexbot grasp` on both specs writes
-# one single-hand task each; their hand and grasp sections make the task's hands: (docs/scenarios.md).
+# Grasp spec of the right hand of configs/bottle_twist.yaml, named by its task spec
+# configs/grasps/bottle_twist.yaml (`dexbot grasp` on that writes the task; on this
+# spec alone, a one-hand task). docs/scenarios.md, "Several hands and objects".
 name: bottle_twist_right
 hand:
   name: leap_hand

@@ -1,5 +1,6 @@
-# Grasp spec of the right hand of configs/carry_box_two_hands.yaml: `dexbot grasp` on both specs
-# writes one single-hand task each; their hand and grasp sections make the task's hands: (docs/scenarios.md).
+# Grasp spec of the right hand of configs/carry_box_two_hands.yaml, named by its task spec
+# configs/grasps/carry_box_two_hands.yaml (`dexbot grasp` on that writes the task; on this
+# spec alone, a one-hand task). docs/scenarios.md, "Several hands and objects".
 name: carry_box_two_hands_right
 hand:
   name: leap_hand
