@@ -146,3 +146,12 @@ def test_an_inline_hand_spec_and_hand_option(tmp_path, capsys):
                    "hands")
     assert main(["grasp", str(path), "-o", str(out), "--hand", "leap_hand"]) == 2
     assert "--hand applies to a one-hand spec" in capsys.readouterr().err
+
+
+def test_a_task_spec_where_a_one_hand_spec_is_expected_says_so():
+    """E.g. a geometric sweep of a bimanual task finds its task spec beside it."""
+    from dexbot.errors import TaskError
+    from dexbot.grasp import parse_spec
+
+    with pytest.raises(TaskError, match=r"x.yaml: hands: this is a task spec of several hands"):
+        parse_spec(_spec("bottle_twist"), "x.yaml")

@@ -128,6 +128,9 @@ def parse_spec(raw: Any, source: str = "<grasp spec>", path: Path | None = None)
     """Check a grasp spec's own keys (module docstring); `path` (the spec file) names it and
     anchors a relative hand path."""
     r = Reader(source)
+    if isinstance(raw, dict) and "hands" in raw:
+        raise r.fail("hands", "this is a task spec of several hands (`dexbot grasp` writes its "
+                              "task, dexbot.grasp.hands); expected a one-hand grasp spec here")
     top = r.mapping(raw, "top level", _TOP, {"hand", "object", "grasp"})
     hand = r.mapping(top["hand"], "hand", _HAND, {"name"})
     hand_name = r.string(hand["name"], "hand.name")
