@@ -155,3 +155,33 @@ def test_a_task_spec_where_a_one_hand_spec_is_expected_says_so():
 
     with pytest.raises(TaskError, match=r"x.yaml: hands: this is a task spec of several hands"):
         parse_spec(_spec("bottle_twist"), "x.yaml")
+
+
+def test_a_followed_wrist_keeps_its_pose_on_the_child_while_the_parent_moves(tmp_path):
+    """The bottle rises 2 cm and turns while the lid turns on it: at every wrist keyframe the
+    right base's pose relative to the lid (as the task loader moves the lid) is the grasp's."""
+    spec = _spec("bottle_twist")
+    for h in spec["hands"]:
+        h["spec"] = str(CONFIGS / "grasps" / h["spec"])
+    spec["objects"][0]["trajectory"] = {"keyframes": [
+        {"time_s": 0.8, "position_m": [0.0, 0.0, 0.31]},
+        {"time_s": 1.6, "position_m": [0.0, 0.0, 0.32],
+         "orientation": {"quat_wxyz": [0.996194698, 0.0, 0.0, 0.0871557427]}}]}
+    path = tmp_path / "moving.yaml"
+    path.write_text(yaml.safe_dump(spec, allow_unicode=True))
+    out = tmp_path / "moving_task.yaml"
+    assert main(["grasp", str(path), "-o", str(out), "--quiet"]) == 0
+    task = task_from_dict(yaml.safe_load(out.read_text()), str(out), out)
+    times = [k["time_s"] for k in yaml.safe_load(out.read_text())["hands"][1]["wrist"]
+             ["keyframes"]]
+    assert 0.8 in times and 1.6 in times and 0.75 in times
+    frames = [k for k in range(task.n_frames) if np.isclose(task.frame_time_s(k), times).any()]
+    assert len(frames) >= 5
+    rel0 = None
+    for k in frames:
+        R_l, c_l = task.object_pose_world(k, "lid")
+        H_b = task.base_matrix(k, "right")
+        rel = np.linalg.inv(np.block([[R_l, c_l[:, None]], [np.zeros((1, 3)), np.ones((1, 1))]])
+                            ) @ H_b
+        rel0 = rel if rel0 is None else rel0
+        assert np.allclose(rel, rel0, atol=2e-6), task.frame_time_s(k)

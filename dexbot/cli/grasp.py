@@ -30,8 +30,9 @@ several hands: a task spec names each hand's grasp spec and the task's objects, 
   objects: [...]    joints: [...]    planner: {...}     (copied into the task)
 `dexbot grasp configs/grasps/bottle_twist.yaml -o bottle_twist.yaml` solves each hand's grasp
 (the same IK as one hand), checks that each hand's spec holds its object where the task has it,
-makes the follow_joint wrist's keyframes (H_base(t) = H_child(t) H_child(0)^-1 H_base(0) at t = 0
-and each angle keyframe) and writes the complete task atomically. See docs/scenarios.md.
+makes the follow_joint wrist's keyframes (H_base(t) = H_child(t) H_child(0)^-1 H_base(0) at t = 0,
+each angle keyframe and each of the parent's keyframes) and writes the complete task atomically.
+See docs/scenarios.md.
 """
 
 

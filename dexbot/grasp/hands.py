@@ -17,7 +17,8 @@ A task spec is a task of several hands (docs/scenarios.md, "Several hands and ob
 Each hand's grasp and base pose are solved by `make_grasp` on its spec (the same IK and checks
 as a single-hand task); the spec's object must be where the task's object of that name is at
 t = 0 (within `OBJECT_AGREEMENT_M`), which is checked. A `follow_joint` wrist gets a prescribed
-keyframe at t = 0 and at every time of the joint's `angle_keyframes`:
+keyframe at t = 0, at every time of the joint's `angle_keyframes` and of the parent's
+trajectory keyframes:
 
     H_base(t) = H_child(t) · H_child(0)⁻¹ · H_base(0)
 
@@ -102,18 +103,30 @@ def _object_world(task: Task, name: str, times: np.ndarray) -> tuple[np.ndarray,
     return np.asarray(s.rotation), np.asarray(s.position_m)
 
 
-def _joint_times(r: Reader, joints: Any, joint: str, where: str) -> tuple[dict, list[float]]:
+def _joint_times(r: Reader, joints: Any, objects: Any, joint: str, where: str
+                 ) -> tuple[dict, list[float]]:
+    """The joint's mapping and the wrist's keyframe times: 0, the joint's angle keyframes and
+    the parent object's trajectory keyframes [s]."""
     entries = joints if isinstance(joints, list) else []
     names = [j.get("name") for j in entries if isinstance(j, dict)]
     found = next((j for j in entries if isinstance(j, dict) and j.get("name") == joint), None)
     if found is None:
         raise r.fail(where, f"expected the name of one of the spec's joints {names}, found "
                             f"{joint!r}")
-    kfs = found.get("angle_keyframes") or []
     times = {0.0}
+    kfs = found.get("angle_keyframes") or []
     for i, k in enumerate(kfs if isinstance(kfs, list) else []):
         if isinstance(k, dict) and "time_s" in k:
             times.add(r.time(k["time_s"], f"joints.{joint}.angle_keyframes[{i}].time_s"))
+    listed = objects if isinstance(objects, list) else []
+    parent = next((o for o in listed if isinstance(o, dict)
+                   and o.get("name") == found.get("parent")), {})
+    traj = parent.get("trajectory")
+    kfs = traj.get("keyframes") if isinstance(traj, dict) else None
+    for i, k in enumerate(kfs if isinstance(kfs, list) else []):
+        if isinstance(k, dict) and "time_s" in k:
+            times.add(r.time(k["time_s"], f"objects.{parent.get('name')}.trajectory."
+                                          f"keyframes[{i}].time_s"))
     return found, sorted(times)
 
 
@@ -176,7 +189,8 @@ def make_task_of_hands(raw: Any, source: str = "<task spec>", path: Path | None 
             if mode != "prescribed":
                 raise r.fail(f"{where}.wrist.mode", f"follow_joint makes a prescribed wrist; "
                                                     f"found mode {mode!r}")
-            joint, times = _joint_times(r, top.get("joints"), w["follow_joint"],
+            joint, times = _joint_times(r, top.get("joints"), top.get("objects"),
+                                        w["follow_joint"],
                                         f"{where}.wrist.follow_joint")
             hand["wrist"] = Commented({"mode": "prescribed", "keyframes": []},
                                       f"follows joint {joint['name']}'s child "
