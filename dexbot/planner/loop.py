@@ -39,7 +39,6 @@ from collections.abc import Callable
 import numpy as np
 from numpy.typing import NDArray
 
-from dexbot.errors import PlanningError
 from dexbot.planner.contact_book import ContactBook
 from dexbot.planner.contact_update import contact_row, force_used, updated_contact
 from dexbot.planner.contacts import detect_contacts
@@ -85,13 +84,7 @@ class Planner:
         self.cache = cache if cache is not None else SynthesizerCache()
         self.kin = hand.kinematics
         self.dt = float(task.dt_s)
-        n_task = int(task.n_frames)
-        self.n_frames = n_task if self.options.max_frames is None else min(
-            n_task, int(self.options.max_frames))
-        if self.n_frames < 2:
-            raise PlanningError(
-                f"task {task.name!r}: expected at least 2 frames to plan, found {self.n_frames}"
-            )
+        self.n_frames = self.options.frames_of(task.name, int(task.n_frames))
         self.states = task.object_states(range(self.n_frames))
         self.wrist = WristTrack(task, self.n_frames)
         self.H = self.wrist.pose(0)

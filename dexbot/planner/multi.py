@@ -172,12 +172,7 @@ class MultiPlanner:
         self.task = task
         self.options = options or PlanOptions()
         self.dt = float(task.dt_s)
-        n_task = int(task.n_frames)
-        self.n_frames = n_task if self.options.max_frames is None else min(
-            n_task, int(self.options.max_frames))
-        if self.n_frames < 2:
-            raise PlanningError(
-                f"task {task.name!r}: expected at least 2 frames to plan, found {self.n_frames}")
+        self.n_frames = self.options.frames_of(task.name, int(task.n_frames))
         self.states = {o.name: task.object_states(range(self.n_frames), o.name)
                        for o in task.objects}
         self.runs: list[HandRun] = []

@@ -9,6 +9,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from dexbot.errors import PlanningError
 from dexbot.planner.equilibrium import Equilibrium
 from dexbot.planner.synthesis import SynthesisOptions
 
@@ -41,6 +42,15 @@ class PlanOptions:
     residual_tol: float = 1e-6
     force_qp_solver: str = "daqp"
     force_qp_fallback: str | None = "proxqp"
+
+    def frames_of(self, task_name: str, n_task: int) -> int:
+        """How many of a task's `n_task` frames a run plans (max_frames applied); at least 2,
+        else PlanningError."""
+        n = n_task if self.max_frames is None else min(n_task, int(self.max_frames))
+        if n < 2:
+            raise PlanningError(
+                f"task {task_name!r}: expected at least 2 frames to plan, found {n}")
+        return n
 
 
 @dataclass
