@@ -91,3 +91,35 @@ def test_a_swallowed_signal_is_reported_when_an_error_ends_the_run_first(monkeyp
     assert err == ["dexbot: error: the plan names no task", "dexbot: interrupted by SIGTERM"]
     assert status == 143
     interrupts.checkpoint()  # taken: nothing pending afterwards
+
+
+
+def test_a_signal_while_an_error_line_is_printed_ends_with_one_more_line(monkeypatch, capsys):
+    """The first SIGINT arrives (a real one, through the handler) while `dexbot` prints the error
+    line that ends the run: no traceback, the signal's line after it, and 130."""
+    import os
+
+    import dexbot.cli as cli
+    from dexbot.errors import DexbotError
+
+    printed: list[str] = []
+    say = cli._say
+
+    def say_and_be_interrupted(line: str) -> None:
+        printed.append(line)
+        if len(printed) == 1:
+            os.kill(os.getpid(), signal.SIGINT)  # delivered to the handler, raises here
+        say(line)
+
+    def run(_args):
+        raise DexbotError("the plan names no task")
+
+    monkeypatch.setattr(cli, "_say", say_and_be_interrupted)
+    monkeypatch.setattr("dexbot.cli.log.run", run)
+    status = cli.main(["log", "summary", "x.playlog"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert status == 130
+    assert printed == ["dexbot: error: the plan names no task",
+                       "dexbot: interrupted by SIGINT (Ctrl-C)"]
+    assert err == ["dexbot: interrupted by SIGINT (Ctrl-C)"]  # the error's print was cut
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler

@@ -107,29 +107,38 @@ def main(argv: list[str] | None = None) -> int:
     """
     with handling_signals():
         try:
-            trace_phase("import")
-            _default_gl_backend()
-            _one_line_warnings()
-            argv = sys.argv[1:] if argv is None else list(argv)
-            parser = build_parser(argv)
-            args = parser.parse_args(argv)
-            status = int(args._run(args) or 0)
-            checkpoint()  # a signal whose raise Python swallowed is not lost
-            return status
-        except DexbotError as exc:
-            _say(f"dexbot: error: {exc}")
-            return _or_swallowed_signal(2, swallowed())
-        except Interrupted as exc:
-            if not exc.context:
-                exc.context = "nothing was sent to a servo"
-            _say(f"dexbot: {exc.describe()}")
+            return _run(argv)
+        except Interrupted as exc:  # the first signal, arriving while an exit path of _run
+            _say(f"dexbot: {exc.describe()}")  # printed its line (later ones only record)
             return exc.exit_status
-        except KeyboardInterrupt:  # a Ctrl-C the handlers did not see (another thread's)
-            _say("dexbot: interrupted by SIGINT (Ctrl-C)")
-            return 130
-        except BrokenPipeError:  # stdout's reader went away (`dexbot hand info | head`)
-            _silence_stdout()
-            return _or_swallowed_signal(128 + 13, swallowed())  # 141: as a SIGPIPE kill
+
+
+def _run(argv: list[str] | None) -> int:
+    """`main` inside its signal handling: the subcommand, and one line for each way it ends."""
+    try:
+        trace_phase("import")
+        _default_gl_backend()
+        _one_line_warnings()
+        argv = sys.argv[1:] if argv is None else list(argv)
+        parser = build_parser(argv)
+        args = parser.parse_args(argv)
+        status = int(args._run(args) or 0)
+        checkpoint()  # a signal whose raise Python swallowed is not lost
+        return status
+    except DexbotError as exc:
+        _say(f"dexbot: error: {exc}")
+        return _or_swallowed_signal(2, swallowed())
+    except Interrupted as exc:
+        if not exc.context:
+            exc.context = "nothing was sent to a servo"
+        _say(f"dexbot: {exc.describe()}")
+        return exc.exit_status
+    except KeyboardInterrupt:  # a Ctrl-C the handlers did not see (another thread's)
+        _say("dexbot: interrupted by SIGINT (Ctrl-C)")
+        return 130
+    except BrokenPipeError:  # stdout's reader went away (`dexbot hand info | head`)
+        _silence_stdout()
+        return _or_swallowed_signal(128 + 13, swallowed())  # 141: as a SIGPIPE kill
 
 
 def _or_swallowed_signal(status: int, signum: int | None) -> int:

@@ -115,9 +115,9 @@ def handling_signals() -> Iterator[None]:
     sys.unraisablehook = hook
     try:
         yield
-    finally:
-        sys.unraisablehook = previous_hook
+    finally:  # raising mode off first: a signal arriving from here on is recorded, not raised
         _state.raising, _state.raised = was_raising, was_raised
+        sys.unraisablehook = previous_hook
         _state.swallowed = None
         for s, handler in previous.items():
             signal.signal(s, handler)
