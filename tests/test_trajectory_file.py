@@ -243,3 +243,16 @@ def test_a_plan_records_the_digest_of_each_file_of_its_hand(leap_hand: Hand, tmp
             "file": path.name,
             "sha256": hashlib.sha256(path.read_bytes()).hexdigest(),
         }
+
+
+def test_validation_says_what_the_plan_header_has_in_place_of_a_task(leap_hand: Hand, tmp_path):
+    """A plan whose header['task'] is a plain name (a hand-written or foreign file): one line
+    that names what was found and what `dexbot plan` writes, not "names no task"."""
+    from dexbot.validation.validate import load_for_validation
+
+    path = _traj(leap_hand).save(tmp_path / "plan.npz")
+    with pytest.raises(TrajectoryError) as caught:
+        load_for_validation(path)
+    text = str(caught.value)
+    assert "header['task'] = 'x' (a str)" in text and "mapping of path and YAML" in text
+    assert "\n" not in text

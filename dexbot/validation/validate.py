@@ -126,10 +126,13 @@ def load_for_validation(
     hand_ = plan_hand(traj, str(path), hand, allow_hand_mismatch, echo)
     task = task_from_plan_header(traj.header, path)
     if task is None:
+        found = traj.header.get("task")
+        what = ("names no task (header['task'])" if found is None else
+                f"has header['task'] = {str(found)[:60]!r} (a {type(found).__name__}), not the "
+                "mapping of path and YAML text `dexbot plan` writes")
         raise TrajectoryError(
-            f"{path}: the plan names no task (header['task']); validation needs the task's "
-            "object, friction and environment"
-        )
+            f"{path}: the plan {what}; validation needs the task's object, friction and "
+            "environment")
     return traj, hand_, task
 
 
