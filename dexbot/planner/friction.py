@@ -165,6 +165,72 @@ def friction_ratios(forces: NDArray[np.float64], push: NDArray[np.float64], mu: 
     return ratio
 
 
+def static_bases(push: NDArray[np.float64], mu: NDArray[np.float64] | float,
+                 tangent: NDArray[np.float64] | None = None) -> NDArray[np.float64]:
+    """`static_basis` of k contacts at once: push (k, 3), μ (k,) or one, tangent (k, 3) with
+    a NaN row (or None for all) where the contact has no reference (`default_tangent`'s +z,
+    then +x, +y). Returns (k, 3, 4); the same numbers as k calls to `static_basis` up to the
+    last bit of rounding (the same formulas on arrays). Raises as `static_basis` does."""
+    P = np.asarray(push, dtype=float).reshape(-1, 3)
+    k = P.shape[0]
+    mu_k = np.broadcast_to(np.asarray(mu, dtype=float), (k,))
+    if not np.all(mu_k >= 0.0):
+        raise ValueError(f"friction coefficient: expected μ ≥ 0, found {mu_k.tolist()}")
+    x, y, z = P.T
+    norm = np.sqrt(x * x + y * y + z * z)  # tangent_frame's order of operations
+    bad = ~np.isfinite(norm) | (norm < 1e-12)
+    if np.any(bad):
+        raise PlanningError("push: expected a non-zero finite 3-vector, found "
+                            f"{P[int(np.argmax(bad))].tolist()}")
+    n = P / norm[:, None]
+    ref = (np.full((k, 3), np.nan) if tangent is None
+           else np.array(np.asarray(tangent, dtype=float).reshape(k, 3)))
+    none = np.isnan(ref).any(axis=1)
+    if np.any(none):  # default_tangent: +z, then +x, +y projected onto the tangent plane
+        nn = n[none]
+        nn = nn / np.sqrt(nn[:, 0] * nn[:, 0] + nn[:, 1] * nn[:, 1] + nn[:, 2] * nn[:, 2]
+                          )[:, None]  # default_tangent's `unit`
+        out = np.full(nn.shape, np.nan)
+        for axis in (2, 0, 1):
+            t = -nn[:, axis, None] * nn
+            t[:, axis] += 1.0
+            tn = np.sqrt(t[:, 0] * t[:, 0] + t[:, 1] * t[:, 1] + t[:, 2] * t[:, 2])
+            take = np.isnan(out[:, 0]) & (tn > 0.1)
+            out[take] = t[take] / tn[take, None]
+        ref[none] = out
+    d = ref[:, 0] * n[:, 0] + ref[:, 1] * n[:, 1] + ref[:, 2] * n[:, 2]
+    a = ref - d[:, None] * n
+    an = np.sqrt(a[:, 0] * a[:, 0] + a[:, 1] * a[:, 1] + a[:, 2] * a[:, 2])
+    if np.any(an < _TANGENT_MIN):
+        i = int(np.argmax(an < _TANGENT_MIN))
+        raise PlanningError(f"tangent {ref[i].tolist()} is parallel to the push direction "
+                            f"{n[i].tolist()}; expected a reference direction with a "
+                            "tangential component")
+    t1 = a / an[:, None]
+    t2 = np.stack([n[:, 1] * t1[:, 2] - n[:, 2] * t1[:, 1], n[:, 2] * t1[:, 0]
+                   - n[:, 0] * t1[:, 2], n[:, 0] * t1[:, 1] - n[:, 1] * t1[:, 0]], axis=1)
+    mt1, mt2 = mu_k[:, None] * t1, mu_k[:, None] * t2
+    return np.stack([n + mt1, n - mt1, n + mt2, n - mt2], axis=2)
+
+
+def pyramid_ratios(lam: NDArray[np.float64], mu: NDArray[np.float64] | float
+                   ) -> NDArray[np.float64]:
+    """`friction_ratio` of static-pyramid forces f = B λ from their λ (..., 4) directly: with
+    B = [n ± μt1, n ± μt2] (orthonormal n, t1, t2) f·n = Σλ, f·t1 = μ(λ1 − λ2) and f·t2 =
+    μ(λ3 − λ4), so the ratio is (|λ1 − λ2| + |λ3 − λ4|) / Σλ, with `friction_ratio`'s rules
+    where f·n ≤ 1e-12 or μ = 0. `mu` broadcasts against lam[..., 0]."""
+    lam = np.asarray(lam, dtype=float)
+    mu_b = np.broadcast_to(np.asarray(mu, dtype=float), lam.shape[:-1])
+    normal = lam.sum(axis=-1)
+    tang = mu_b * (np.abs(lam[..., 0] - lam[..., 1]) + np.abs(lam[..., 2] - lam[..., 3]))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = tang / (mu_b * normal)
+    small = tang <= 1e-12
+    no_push = normal <= 1e-12
+    ratio = np.where(no_push, np.where(small & (np.abs(normal) <= 1e-12), 0.0, np.inf), ratio)
+    return np.where(~no_push & (mu_b == 0.0), np.where(small, 0.0, np.inf), ratio)
+
+
 # -- casadi form (for the hand motion synthesis, where the normal depends on p) --------------
 def tangent_frame_cs(push: Symbolic, tangent: Symbolic) -> tuple[Symbolic, Symbolic, Symbolic]:
     """(n, t1, t2) of `tangent_frame` as casadi expressions: `push` need not be unit, `tangent`

@@ -46,7 +46,7 @@ from dexbot.planner.forces.joint_window import (
     solve,
 )
 from dexbot.planner.forces.task_data import EnvPoint, EnvState, env_points, task_frames
-from dexbot.planner.friction import friction_ratios, sliding_basis, static_basis
+from dexbot.planner.friction import pyramid_ratios, sliding_basis, static_bases, static_basis
 from dexbot.planner.newton_euler import external_wrench, required_wrench
 from dexbot.task.model import Task
 
@@ -94,7 +94,6 @@ class ObjectsForceStage:
         self.object_of = object_of
         self.n = int(task.planner.window)
         self.solver, self.fallback = solver, fallback
-        self._bases: dict[tuple, NDArray[np.float64]] = {}  # `_static_basis`'s memo
         self.fmax = float(grip_force_limit_N)
         self.fmin = float(task.planner.min_normal_force_N)
         margin = float(task.planner.friction_margin)
@@ -165,18 +164,6 @@ class ObjectsForceStage:
         """The frame whose object poses `frame` has (the objects rest after the last)."""
         return int(self._index(np.array([frame]))[0])
 
-    def _static_basis(self, c: Contact, mu: float) -> NDArray[np.float64]:
-        """`static_basis` of a contact, memoised by its push, tangent and μ (a contact's
-        basis is the same in every window it is in)."""
-        key = (np.asarray(c.push, dtype=float).tobytes(), mu,
-               None if c.tangent is None else np.asarray(c.tangent, dtype=float).tobytes())
-        basis = self._bases.get(key)
-        if basis is None:
-            if len(self._bases) > 4096:
-                self._bases.clear()
-            basis = self._bases[key] = static_basis(c.push, mu, c.tangent)
-        return basis
-
     def problem(self, k: int, contacts: list[Contact], n: int | None = None
                 ) -> JointWindowProblem:
         """The window problem of frames k .. k+n-1 (default the window's n) with these hand
@@ -184,20 +171,24 @@ class ObjectsForceStage:
         n = self.n if n is None else int(n)
         m = len(contacts)
         idx = self._index(np.arange(k, k + n, dtype=np.int64))
-        F = np.zeros((m, n, 3, 4))
-        free = np.zeros((m, n, 4))
-        static = np.zeros((m, n))
         obj = np.array([self.object_of[c.id] for c in contacts], dtype=np.int64)
         frames = np.arange(k, k + n)
+        # every contact's static basis at once (the push moves with the contact each frame)
+        push = np.array([c.push for c in contacts], dtype=float).reshape(m, 3)
+        ref = np.array([(np.nan, np.nan, np.nan) if c.tangent is None else c.tangent
+                        for c in contacts], dtype=float).reshape(m, 3)
+        on = frames[None, :] >= np.array([c.established_frame for c in contacts],
+                                         dtype=np.int64).reshape(m, 1)  # (m, n)
+        F = np.where(on[:, :, None, None], static_bases(push, self.mu[obj], ref)[:, None],
+                     0.0) if m else np.zeros((0, n, 3, 4))
+        static = on.astype(float)
+        free = np.repeat(static[:, :, None], 4, axis=2)
         for i, c in enumerate(contacts):
-            mu = float(self.mu[obj[i]])
-            on = frames >= c.established_frame
-            F[i, on] = self._static_basis(c, mu)
-            free[i, on], static[i, on] = 1.0, 1.0
             if c.state is ContactState.SLIDING and c.active(k):
                 assert c.slip_direction is not None
                 F[i, 0] = 0.0
-                F[i, 0, :, :1] = sliding_basis(c.push, mu, c.slip_direction)
+                F[i, 0, :, :1] = sliding_basis(c.push, float(self.mu[obj[i]]),
+                                               c.slip_direction)
                 free[i, 0] = (1.0, 0.0, 0.0, 0.0)
                 static[i, 0] = 0.0
         JT = lo = hi = None
@@ -358,13 +349,10 @@ class ObjectsForceStage:
         n, m = self.n, len(contacts)
         B = P.bases_world()[:m]  # (m, n, 3, 4) the hand contacts' bases in world
         lam = res.lam[:m]
-        ratio = np.where(np.any(P.free[:m] > 0.5, axis=2), 1.0, 0.0)  # sliding: on the cone
-        for i, c in enumerate(contacts):
-            st = P.static[i] > 0.5
-            if np.any(st):
-                ratio[i, st] = friction_ratios(np.einsum("tij,tj->ti", P.F[i, st],
-                                                         lam[i, st]),
-                                               c.push, float(self.mu[P.obj[i]]), c.tangent)
+        # sliding: on the cone; static: the pyramid's share from λ (`pyramid_ratios`)
+        ratio = np.where(P.static[:m] > 0.5,
+                         pyramid_ratios(lam, self.mu[P.obj[:m]][:, None]),
+                         np.where(np.any(P.free[:m] > 0.5, axis=2), 1.0, 0.0))
         diag = PlanDiagnostics(
             residual=res.residual.max(axis=0), spring_residual=np.zeros(n),
             normal_force_N=lam.sum(axis=2), friction_ratio=ratio, qp_time_s=0.0,
