@@ -31,11 +31,13 @@ relative.
 from __future__ import annotations
 
 import functools
+import threading
 from dataclasses import dataclass
 
 import casadi as cs
 import numpy as np
 from numpy.typing import NDArray
+from scipy.linalg.lapack import dpotrf, dtrtri
 
 from dexbot.planner.forces.assembly import NULL_VECTOR, REGULARISATION
 from dexbot.planner.forces.problem import ACCEPT_RTOL
@@ -444,10 +446,21 @@ def reduce_joints(P: JointWindowProblem, M: dict[str, Vec]) -> _Reduction | None
     return _Reduction(reduced, lam, w, W, w0)
 
 
+LDP_WARM_TOL = 1e-12
+"""A bound or row of the warm start within this (relative to 1 + |value|) of its limit
+starts in DAQP's working set (`_solve_ldp`; DAQP's own `primal_start` takes the same set)."""
+
+_LDP_MODELS = threading.local()
+"""Per thread: (variables, rows) -> the `daqp.Model` of `_solve_ldp` (its workspace)."""
+
+
 def _solve_daqp(M: dict[str, Vec], start: Vec | None = None) -> tuple[Vec, bool, str]:
-    """DAQP through its own Python interface (dense; the λ fixed at zero removed), as
-    `window_qp.DaqpWindowQP` does below its least-distance size; `start` (full length) its
-    primal warm start (DAQP takes its initial active set from it)."""
+    """DAQP through its own Python interface (the λ fixed at zero removed), `start` (full
+    length) its primal warm start (the initial active set: the constraints active there).
+    First in its least-distance form with H factorised here (`_solve_ldp`); where that fails
+    (H not positive definite to LAPACK, or DAQP's exit flag not 1) the dense form, where
+    DAQP factorises H itself, as `window_qp.DaqpWindowQP` does below its least-distance
+    size."""
     import daqp
 
     from dexbot.planner.forces.window_qp import DAQP_EQUALITY, DAQP_INF, DAQP_OPTIONS
@@ -460,13 +473,74 @@ def _solve_daqp(M: dict[str, Vec], start: Vec | None = None) -> tuple[Vec, bool,
     bl = np.maximum(np.concatenate([lbx[keep], M["lba"]]), -DAQP_INF)
     sense = np.where(bu == bl, DAQP_EQUALITY, 0).astype(np.intc)
     H = np.ascontiguousarray(M["h"] if every else M["h"][np.ix_(keep, keep)])
-    warm = ({} if start is None or start.size != lbx.size or not np.all(np.isfinite(start))
-            else {"primal_start": np.ascontiguousarray(start[keep])})
-    y, _, flag, _ = daqp.solve(H, np.ascontiguousarray(M["g"][keep]), A, bu, bl, sense,
-                               **DAQP_OPTIONS, iter_limit=3 * keep.size + 50, **warm)
+    g = np.ascontiguousarray(M["g"][keep])
+    x0 = (None if start is None or start.size != lbx.size or not np.all(np.isfinite(start))
+          else np.ascontiguousarray(start[keep]))
     x = np.zeros(len(lbx))
+    y = _solve_ldp(H, g, A, bu, bl, sense, x0)
+    if y is not None:
+        x[keep] = y
+        return x, True, "daqp exit flag 1 (least-distance form)"
+    warm = {} if x0 is None else {"primal_start": x0}
+    y, _, flag, _ = daqp.solve(H, g, A, bu, bl, sense,
+                               **DAQP_OPTIONS, iter_limit=3 * keep.size + 50, **warm)
     x[keep] = y
     return x, flag == 1, f"daqp exit flag {flag}"
+
+
+def _solve_ldp(H: Vec, g: Vec, A: Vec, bu: Vec, bl: Vec, sense: NDArray[np.intc],
+               start: Vec | None) -> Vec | None:
+    """min ½xᵀHx + gᵀx, bl ≤ [x; Ax] ≤ bu (`sense` as DAQP's) by DAQP in its least-distance
+    form, z = Rx with H = RᵀR (R from LAPACK): min ½‖z‖² + (R⁻ᵀg)ᵀz subject to the bounds
+    on [R⁻¹; AR⁻¹]z, the problem DAQP itself builds from a dense H, with its Cholesky
+    factor, R⁻¹ and AR⁻¹ from LAPACK and BLAS instead of its own loops (bottle_twist's
+    144 × 144 window: about half of DAQP's time), and the working set started at the
+    constraints active at `start` (within `LDP_WARM_TOL`, as DAQP's `primal_start`). The
+    `daqp.Model` is kept per size and thread. None if H is not positive definite or DAQP
+    does not report an optimum."""
+    import daqp
+
+    from dexbot.planner.forces.window_qp import DAQP_ACTIVE, DAQP_LOWER, DAQP_OPTIONS
+
+    R, info = dpotrf(H, lower=0, clean=1)
+    if info != 0:
+        return None
+    R_inv, info = dtrtri(R, lower=0)  # the lower triangle stays R's: zero
+    if info != 0:
+        return None
+    nx, na = H.shape[0], A.shape[0]
+    L = np.empty((nx + na, nx))
+    L[:nx] = R_inv
+    np.matmul(A, R_inv, out=L[nx:])
+    f = R_inv.T @ g
+    if start is not None:
+        r = np.concatenate([start, A @ start])
+        tol = LDP_WARM_TOL * (1.0 + np.abs(r))
+        mutable = sense == 0
+        low = mutable & (np.abs(r - bl) <= tol)
+        high = mutable & ~low & (np.abs(bu - r) <= tol)
+        sense = sense.copy()
+        sense[low] = DAQP_ACTIVE | DAQP_LOWER
+        sense[high] = DAQP_ACTIVE
+    models = getattr(_LDP_MODELS, "models", None)
+    if models is None:
+        models = _LDP_MODELS.models = {}
+    settings = {**DAQP_OPTIONS, "eq_reduction": -1, "iter_limit": 3 * nx + 50}
+    model = models.pop((nx, na), None)
+    if model is None:
+        model = daqp.Model()
+        model.settings = settings
+        flag, _ = model.setup(np.eye(nx), f, L, bu, bl, sense)
+        model.settings = settings
+    else:
+        flag = model.update(f=f, A=L, bupper=bu, blower=bl, sense=sense)
+    if flag < 0:  # a failed set-up: a fresh model next time
+        return None
+    z, _, exitflag, _ = model.solve()
+    models[(nx, na)] = model
+    if exitflag != 1:
+        return None
+    return R_inv @ np.asarray(z)
 
 
 def _solve_conic(M: dict[str, Vec], solver: str) -> tuple[Vec, bool, str]:

@@ -1,0 +1,85 @@
+"""The joint window's DAQP call in its least-distance form (`joint_window._solve_ldp`: H
+factorised by LAPACK, the working set started from a primal point) against DAQP's own dense
+factorisation, on random feasible windows shaped like bottle_twist's reduced QP (λ ≥ 0,
+equality rows, two-sided rows)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from dexbot.planner.forces import joint_window
+from dexbot.planner.forces.window_qp import DAQP_EQUALITY, DAQP_INF, DAQP_OPTIONS
+
+
+def _window(rng: np.random.Generator, nx: int = 48, n_eq: int = 14, n_in: int = 16,
+            fixed: int = 0) -> dict[str, np.ndarray]:
+    """A strictly convex QP min ½xᵀHx + gᵀx, 0 ≤ x (the first `fixed` at 0 ≤ x ≤ 0), n_eq
+    equality rows and n_in two-sided rows, feasible at a random x ≥ 0 by construction; H
+    with eigenvalues from 1e-5 to 10 (the regularisers' spread)."""
+    Q, _ = np.linalg.qr(rng.normal(size=(nx, nx)))
+    H = Q @ np.diag(np.geomspace(1e-5, 10.0, nx)) @ Q.T
+    H = 0.5 * (H + H.T)
+    A = rng.normal(size=(n_eq + n_in, nx))
+    x_feasible = rng.exponential(size=nx) * (rng.uniform(size=nx) < 0.7)
+    x_feasible[:fixed] = 0.0
+    r = A @ x_feasible
+    lba = np.concatenate([r[:n_eq], r[n_eq:] - rng.uniform(0.0, 0.5, n_in)])
+    uba = np.concatenate([r[:n_eq], r[n_eq:] + rng.uniform(0.0, 0.5, n_in)])
+    ubx = np.full(nx, np.inf)
+    ubx[:fixed] = 0.0
+    return {"h": H, "g": rng.normal(size=nx) * 3.0, "a": A, "lba": lba, "uba": uba,
+            "lbx": np.zeros(nx), "ubx": ubx}
+
+
+def _dense(M: dict[str, np.ndarray]) -> np.ndarray:
+    """DAQP's own dense path, cold (the reference)."""
+    import daqp
+
+    keep = np.flatnonzero((M["lbx"] != 0.0) | (M["ubx"] != 0.0))
+    bu = np.minimum(np.concatenate([M["ubx"][keep], M["uba"]]), DAQP_INF)
+    bl = np.maximum(np.concatenate([M["lbx"][keep], M["lba"]]), -DAQP_INF)
+    sense = np.where(bu == bl, DAQP_EQUALITY, 0).astype(np.intc)
+    y, _, flag, _ = daqp.solve(np.ascontiguousarray(M["h"][np.ix_(keep, keep)]),
+                               M["g"][keep].copy(), np.ascontiguousarray(M["a"][:, keep]),
+                               bu, bl, sense, **DAQP_OPTIONS)
+    assert flag == 1
+    x = np.zeros(M["g"].size)
+    x[keep] = y
+    return x
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_least_distance_form_is_daqps_dense_optimum(seed):
+    rng = np.random.default_rng(seed)
+    M = _window(rng, fixed=4 * (seed % 2))
+    want = _dense(M)
+    assert np.any(want[4:] == 0.0)  # bounds active: the working set matters
+    seen = set()
+    # cold, warm from the optimum, from a nearby point, from an unrelated point (the
+    # previous window's solution moved on: not this window's active set)
+    for start in (None, want, want + 1e-3 * rng.normal(size=want.size),
+                  _dense(_window(np.random.default_rng(seed + 100), fixed=4 * (seed % 2)))):
+        got, ok, status = joint_window._solve_daqp(M, start)
+        assert ok, status
+        seen.add(status)
+        scale = 1.0 + np.max(np.abs(want))
+        assert np.max(np.abs(got - want)) <= 1e-8 * scale
+        assert np.min(got) >= -1e-12  # λ ≥ 0
+        eq = M["lba"] == M["uba"]
+        assert np.max(np.abs(M["a"][eq] @ got - M["lba"][eq])) <= 1e-9 * scale
+    assert seen == {"daqp exit flag 1 (least-distance form)"}
+
+
+def test_an_indefinite_hessian_falls_back_to_the_dense_form(monkeypatch):
+    """H that LAPACK cannot factorise: `_solve_ldp` declines and DAQP's dense path (with its
+    own regularisation settings) decides; a failed least-distance solve likewise."""
+    rng = np.random.default_rng(3)
+    M = _window(rng)
+    want = _dense(M)
+    assert joint_window._solve_ldp(-M["h"], M["g"], M["a"], np.ones(1), np.ones(1),
+                                   np.zeros(1, dtype=np.intc), None) is None
+    monkeypatch.setattr(joint_window, "_solve_ldp", lambda *a: None)
+    got, ok, status = joint_window._solve_daqp(M, want)
+    assert ok and status == "daqp exit flag 1"
+    assert np.max(np.abs(got - want)) <= 1e-8 * (1.0 + np.max(np.abs(want)))
