@@ -37,13 +37,12 @@ def test_static_bases_match_static_basis_per_contact() -> None:
         if ref is not None and np.linalg.norm(np.cross(P[i], ref)) < 1e-3 * np.linalg.norm(
                 P[i]) * np.linalg.norm(ref):
             continue
-        # the same formulas: bit-equal with a reference; default_tangent's numpy norm
-        # rounds differently by an ulp
+        # the same operations on the same floats: bit-equal
         np.testing.assert_allclose(B[i], static_basis(P[i], float(mu[i]), ref),
-                                   rtol=0, atol=0 if ref is not None else 1e-15)
+                                   rtol=0, atol=0)
     B_none = static_bases(P, 0.4)
     for i in range(0, 200, 13):
-        np.testing.assert_allclose(B_none[i], static_basis(P[i], 0.4), rtol=0, atol=1e-15)
+        np.testing.assert_allclose(B_none[i], static_basis(P[i], 0.4), rtol=0, atol=0)
 
 
 def test_static_bases_reject_what_static_basis_rejects() -> None:

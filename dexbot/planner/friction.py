@@ -81,14 +81,22 @@ def tangent_frame(
     Computed on Python floats (the loop calls it a few times per contact and frame; numpy's
     per-call overhead on 3-vectors is most of the cost)."""
     px, py, pz = np.asarray(push, dtype=float).reshape(3).tolist()
+    ref = None if tangent is None else np.asarray(tangent, dtype=float).reshape(3).tolist()
+    n, t1, t2 = _frame_floats(px, py, pz, ref)
+    return np.array(n), np.array(t1), np.array(t2)
+
+
+def _frame_floats(px: float, py: float, pz: float, ref: list[float] | None
+                  ) -> tuple[tuple[float, float, float], ...]:
+    """`tangent_frame` on floats: (n, t1, t2) as tuples."""
     norm = math.sqrt(px * px + py * py + pz * pz)
     if not math.isfinite(norm) or norm < 1e-12:
         raise PlanningError(f"push: expected a non-zero finite 3-vector, found {[px, py, pz]}")
     nx, ny, nz = px / norm, py / norm, pz / norm
-    if tangent is None:
+    if ref is None:
         rx, ry, rz = default_tangent(np.array([nx, ny, nz])).tolist()
     else:
-        rx, ry, rz = np.asarray(tangent, dtype=float).reshape(3).tolist()
+        rx, ry, rz = ref
     d = rx * nx + ry * ny + rz * nz
     ax, ay, az = rx - d * nx, ry - d * ny, rz - d * nz
     norm = math.sqrt(ax * ax + ay * ay + az * az)
@@ -98,8 +106,8 @@ def tangent_frame(
             "expected a reference direction with a tangential component"
         )
     ax, ay, az = ax / norm, ay / norm, az / norm
-    return (np.array([nx, ny, nz]), np.array([ax, ay, az]),
-            np.array([ny * az - nz * ay, nz * ax - nx * az, nx * ay - ny * ax]))
+    return ((nx, ny, nz), (ax, ay, az),
+            (ny * az - nz * ay, nz * ax - nx * az, nx * ay - ny * ax))
 
 
 def static_basis(
@@ -168,49 +176,25 @@ def friction_ratios(forces: NDArray[np.float64], push: NDArray[np.float64], mu: 
 def static_bases(push: NDArray[np.float64], mu: NDArray[np.float64] | float,
                  tangent: NDArray[np.float64] | None = None) -> NDArray[np.float64]:
     """`static_basis` of k contacts at once: push (k, 3), μ (k,) or one, tangent (k, 3) with
-    a NaN row (or None for all) where the contact has no reference (`default_tangent`'s +z,
-    then +x, +y). Returns (k, 3, 4); the same numbers as k calls to `static_basis` up to the
-    last bit of rounding (the same formulas on arrays). Raises as `static_basis` does."""
+    a NaN row (or None for all) where the contact has no reference (`default_tangent`).
+    Returns (k, 3, 4), bit for bit `static_basis` of each (the same operations on Python
+    floats, one array made at the end: numpy's per-call overhead on 3-vectors would cost more
+    than the arithmetic). Raises as `static_basis` does."""
     P = np.asarray(push, dtype=float).reshape(-1, 3)
     k = P.shape[0]
-    mu_k = np.broadcast_to(np.asarray(mu, dtype=float), (k,))
-    if not np.all(mu_k >= 0.0):
-        raise ValueError(f"friction coefficient: expected μ ≥ 0, found {mu_k.tolist()}")
-    x, y, z = P.T
-    norm = np.sqrt(x * x + y * y + z * z)  # tangent_frame's order of operations
-    bad = ~np.isfinite(norm) | (norm < 1e-12)
-    if np.any(bad):
-        raise PlanningError("push: expected a non-zero finite 3-vector, found "
-                            f"{P[int(np.argmax(bad))].tolist()}")
-    n = P / norm[:, None]
-    ref = (np.full((k, 3), np.nan) if tangent is None
-           else np.array(np.asarray(tangent, dtype=float).reshape(k, 3)))
-    none = np.isnan(ref).any(axis=1)
-    if np.any(none):  # default_tangent: +z, then +x, +y projected onto the tangent plane
-        nn = n[none]
-        nn = nn / np.sqrt(nn[:, 0] * nn[:, 0] + nn[:, 1] * nn[:, 1] + nn[:, 2] * nn[:, 2]
-                          )[:, None]  # default_tangent's `unit`
-        out = np.full(nn.shape, np.nan)
-        for axis in (2, 0, 1):
-            t = -nn[:, axis, None] * nn
-            t[:, axis] += 1.0
-            tn = np.sqrt(t[:, 0] * t[:, 0] + t[:, 1] * t[:, 1] + t[:, 2] * t[:, 2])
-            take = np.isnan(out[:, 0]) & (tn > 0.1)
-            out[take] = t[take] / tn[take, None]
-        ref[none] = out
-    d = ref[:, 0] * n[:, 0] + ref[:, 1] * n[:, 1] + ref[:, 2] * n[:, 2]
-    a = ref - d[:, None] * n
-    an = np.sqrt(a[:, 0] * a[:, 0] + a[:, 1] * a[:, 1] + a[:, 2] * a[:, 2])
-    if np.any(an < _TANGENT_MIN):
-        i = int(np.argmax(an < _TANGENT_MIN))
-        raise PlanningError(f"tangent {ref[i].tolist()} is parallel to the push direction "
-                            f"{n[i].tolist()}; expected a reference direction with a "
-                            "tangential component")
-    t1 = a / an[:, None]
-    t2 = np.stack([n[:, 1] * t1[:, 2] - n[:, 2] * t1[:, 1], n[:, 2] * t1[:, 0]
-                   - n[:, 0] * t1[:, 2], n[:, 0] * t1[:, 1] - n[:, 1] * t1[:, 0]], axis=1)
-    mt1, mt2 = mu_k[:, None] * t1, mu_k[:, None] * t2
-    return np.stack([n + mt1, n - mt1, n + mt2, n - mt2], axis=2)
+    mus = np.broadcast_to(np.asarray(mu, dtype=float), (k,)).tolist()
+    refs = (None if tangent is None
+            else np.asarray(tangent, dtype=float).reshape(k, 3).tolist())
+    out = []
+    for i, (px, py, pz) in enumerate(P.tolist()):
+        m = mus[i]
+        if not m >= 0.0:
+            raise ValueError(f"friction coefficient: expected μ ≥ 0, found {m}")
+        ref = None if refs is None or any(math.isnan(v) for v in refs[i]) else refs[i]
+        n, t1, t2 = _frame_floats(px, py, pz, ref)
+        out.append([[n[j] + m * t1[j], n[j] - m * t1[j], n[j] + m * t2[j], n[j] - m * t2[j]]
+                    for j in range(3)])
+    return np.array(out, dtype=float).reshape(k, 3, 4)
 
 
 def pyramid_ratios(lam: NDArray[np.float64], mu: NDArray[np.float64] | float
@@ -220,15 +204,17 @@ def pyramid_ratios(lam: NDArray[np.float64], mu: NDArray[np.float64] | float
     μ(λ3 − λ4), so the ratio is (|λ1 − λ2| + |λ3 − λ4|) / Σλ, with `friction_ratio`'s rules
     where f·n ≤ 1e-12 or μ = 0. `mu` broadcasts against lam[..., 0]."""
     lam = np.asarray(lam, dtype=float)
-    mu_b = np.broadcast_to(np.asarray(mu, dtype=float), lam.shape[:-1])
     normal = lam.sum(axis=-1)
-    tang = mu_b * (np.abs(lam[..., 0] - lam[..., 1]) + np.abs(lam[..., 2] - lam[..., 3]))
-    with np.errstate(divide="ignore", invalid="ignore"):
-        ratio = tang / (mu_b * normal)
-    small = tang <= 1e-12
-    no_push = normal <= 1e-12
-    ratio = np.where(no_push, np.where(small & (np.abs(normal) <= 1e-12), 0.0, np.inf), ratio)
-    return np.where(~no_push & (mu_b == 0.0), np.where(small, 0.0, np.inf), ratio)
+    spread = np.abs(lam[..., 0] - lam[..., 1]) + np.abs(lam[..., 2] - lam[..., 3])
+    pushed = normal > 1e-12
+    ratio = np.divide(spread, normal, out=np.zeros(normal.shape), where=pushed)
+    mu_b = np.asarray(mu, dtype=float)
+    if pushed.all() and mu_b.min(initial=np.inf) > 0.0:
+        return ratio
+    mu_b = np.broadcast_to(mu_b, normal.shape)
+    small = mu_b * spread <= 1e-12  # the tangential force
+    ratio = np.where(pushed, ratio, np.where(small & (np.abs(normal) <= 1e-12), 0.0, np.inf))
+    return np.where(pushed & (mu_b == 0.0), np.where(small, 0.0, np.inf), ratio)
 
 
 # -- casadi form (for the hand motion synthesis, where the normal depends on p) --------------
