@@ -263,7 +263,12 @@ def assemble(P: JointWindowProblem, axes: Vec | None = None, RF: Vec | None = No
     child, parent = _joint_maps(P, _joint_axes(P) if axes is None else axes)
     RF = P.bases_world() if RF is None else RF  # (m, n, 3, 4)
     Rp = np.einsum("ctij,cj->cti", P.R[P.obj], P.p)  # (m, n, 3) contact points about c_o
-    GF = np.concatenate([RF, np.cross(Rp[:, :, :, None], RF, axis=2)], axis=2)
+    GF = np.empty((m, n, 6, 4))  # [R F; (R p) × (R F)] by components (np.cross: 5× slower)
+    GF[:, :, :3] = RF
+    r0, r1, r2 = (Rp[:, :, i, None] for i in range(3))
+    GF[:, :, 3] = r1 * RF[:, :, 2] - r2 * RF[:, :, 1]
+    GF[:, :, 4] = r2 * RF[:, :, 0] - r0 * RF[:, :, 2]
+    GF[:, :, 5] = r0 * RF[:, :, 1] - r1 * RF[:, :, 0]
     obj_rows = (6 * P.obj[:, None] + np.arange(6))[None, :, :, None]  # (1, m, 6, 1)
     lam_cols = (4 * cc[:, None] + np.arange(4))[None, :, None, :]  # (1, m, 1, 4)
     att = tt[:, None, None, None]
@@ -366,36 +371,35 @@ def polish(M: dict[str, Vec], x: Vec) -> Vec:
 
 @dataclass(frozen=True)
 class _Reduction:
-    """The window with the joint variables eliminated: x[lam] = λ, x[w] = W λ + w0
-    (`reduce_joints`)."""
+    """The window with the joint variables eliminated: x[lam] = λ and, per frame t,
+    w_t = W_t λ_t + w0_t (`reduce_joints`)."""
 
     M: dict[str, Vec]
     lam: NDArray[np.int64]  # indices of λ in x
-    w: NDArray[np.int64]  # indices of the joint variables in x
-    W: Vec  # (nw, nλ): w = W λ + w0
-    w0: Vec  # (nw,)
+    W: Vec  # (n, nw, nλ per frame)
+    w0: Vec  # (n, nw)
 
     def full(self, y: Vec) -> Vec:
-        x = np.zeros(self.lam.size + self.w.size)
-        x[self.lam] = y
-        x[self.w] = self.W @ y + self.w0
-        return x
+        n, nw, nl = self.W.shape
+        X = np.empty((n, nl + nw))
+        Y = y.reshape(n, nl)
+        X[:, :nl] = Y
+        X[:, nl:] = (self.W @ Y[:, :, None])[:, :, 0] + self.w0
+        return X.ravel()
 
 
 @functools.lru_cache(maxsize=64)
 def _reduction_indices(m: int, n: int, n_obj: int, children: tuple[int, ...], extra: int = 0
                        ) -> tuple[NDArray[np.int64], ...]:
     """Indices of `reduce_joints` for m contacts, n frames, n_obj objects, the joints'
-    children and `extra` rows per frame after the grip rows (torque caps, spring): λ and w in
-    x (frame-major), the children's Newton–Euler rows and the others."""
+    children and `extra` rows per frame after the grip rows (torque caps, spring): λ in x
+    (frame-major), and within a frame's rows the children's Newton–Euler rows and the
+    others."""
     J = len(children)
     per, rows = 4 * m + JOINT_VARIABLES * J, 6 * n_obj + m + extra
-    frame_var = np.arange(n)[:, None] * per
-    lam = (frame_var + np.arange(4 * m)).ravel()
-    w = (frame_var + 4 * m + np.arange(JOINT_VARIABLES * J)).ravel()
-    child = (np.arange(n)[:, None] * rows + np.concatenate(
-        [6 * c + np.arange(6) for c in children])).ravel()
-    return lam, w, child, np.setdiff1d(np.arange(n * rows), child)
+    lam = (np.arange(n)[:, None] * per + np.arange(4 * m)).ravel()
+    child = np.concatenate([6 * c + np.arange(6) for c in children])
+    return lam, child, np.setdiff1d(np.arange(rows), child)
 
 
 def reduce_joints(P: JointWindowProblem, M: dict[str, Vec]) -> _Reduction | None:
@@ -405,45 +409,52 @@ def reduce_joints(P: JointWindowProblem, M: dict[str, Vec]) -> _Reduction | None
     the objective (ρ‖w‖² becomes a quadratic in λ), the parent's and the grip rows, and the
     bounds of w (the friction torque's) become rows on λ. The same QP with 36 fewer variables
     and equality rows per joint and window: DAQP's set-up, most of its time here, shrinks
-    with them. C is block diagonal by frame and joint unless a child is another joint's
-    parent (a chain: then block triangular, solved whole). None when an object is the child
-    of two joints (then C is not square)."""
+    with them. Every row, the joint variables' Hessian and C are block diagonal by frame
+    (only Eq. 3 couples frames, and only the λ), so the substitution is made per frame: C_t
+    is the (6J × 6J) map of frame t's joint variables in its children's rows (block
+    triangular for a chain, a child that is another joint's parent). The reduced rows keep
+    the full rows' order (frame-major, the children's left out), then the bounded joint
+    variables' rows. None when an object is the child of two joints (then C is not square)."""
     children = tuple(jt.child for jt in P.joints)
     if not children or len(set(children)) < len(children):
         return None
-    lam, w, child, other = _reduction_indices(P.F.shape[0], P.n, P.R.shape[0], children,
-                                              P.n_torque + int(P.spring is not None))
+    m, n = P.F.shape[0], P.n
+    lam, child, other = _reduction_indices(m, n, P.R.shape[0], children,
+                                           P.n_torque + int(P.spring is not None))
     A, H, g = M["a"], M["h"], M["g"]
-    # frame-major x: each frame's λ, then its joint variables; slices, not fancy indexing
-    n, nl = P.n, 4 * P.F.shape[0]
-    A3, H4 = A.reshape(A.shape[0], n, -1), H.reshape(n, H.shape[0] // n, n, -1)
-    Al = A3[:, :, :nl].reshape(A.shape[0], lam.size)  # A[:, lam]
-    Aw = A3[:, :, nl:].reshape(A.shape[0], w.size)  # A[:, w]
-    C, G, b = Aw[child], Al[child], M["lba"][child]
-    blocks = child.size // 6
-    C4 = C.reshape(blocks, 6, blocks, 6)
-    diagonal = C4[np.arange(blocks), :, np.arange(blocks), :]  # (blocks, 6, 6)
-    if np.count_nonzero(C) == np.count_nonzero(diagonal):
-        # one 6×6 block per (frame, joint): invert the blocks
-        Ci = np.linalg.inv(diagonal)
-        W = -np.einsum("bij,bjk->bik", Ci, G.reshape(blocks, 6, lam.size)
-                       ).reshape(child.size, lam.size)  # w = W λ + w0
-        w0 = np.einsum("bij,bj->bi", Ci, b.reshape(blocks, 6)).ravel()
-    else:  # a chain (a child that is another joint's parent): C block triangular
-        W = -np.linalg.solve(C, G)
-        w0 = np.linalg.solve(C, b)
-    Hw = H4[:, nl:, :, nl:].reshape(w.size, w.size)  # H[w][:, w]
-    Hr = H4[:, :nl, :, :nl].reshape(lam.size, lam.size) + W.T @ Hw @ W  # no λ–w coupling
-    gr = g[lam] + W.T @ (g[w] + Hw @ w0)
-    bounded = np.flatnonzero(np.isfinite(M["lbx"][w]) | np.isfinite(M["ubx"][w]))
-    Aow = Aw[other]
-    shift = Aow @ w0
-    Ar = np.vstack([Al[other] + Aow @ W, W[bounded]])
-    lba = np.concatenate([M["lba"][other] - shift, M["lbx"][w][bounded] - w0[bounded]])
-    uba = np.concatenate([M["uba"][other] - shift, M["ubx"][w][bounded] - w0[bounded]])
+    nl = 4 * m
+    per = H.shape[0] // n
+    rows = A.shape[0] // n
+    tt = np.arange(n)
+    Ab = A.reshape(n, rows, n, per)[tt, :, tt, :]  # (n, rows, per): each frame's block
+    lba2, uba2 = M["lba"].reshape(n, rows), M["uba"].reshape(n, rows)
+    C, G = Ab[:, child, nl:], Ab[:, child, :nl]  # (n, nw, nw), (n, nw, nl)
+    Ci = np.linalg.inv(C)
+    W = -(Ci @ G)  # w_t = W_t λ_t + w0_t
+    w0 = (Ci @ lba2[:, child, None])[:, :, 0]
+    H4 = H.reshape(n, per, n, per)
+    Hw = H4[tt, nl:, tt, nl:]  # (n, nw, nw): no joint term couples frames, none λ and w
+    Wt = W.transpose(0, 2, 1)
+    Hr = H4[:, :nl, :, :nl].reshape(n * nl, n * nl)  # a copy: H[λ][:, λ]
+    Hr.reshape(n, nl, n, nl)[tt, :, tt, :] += Wt @ Hw @ W
+    g2 = g.reshape(n, per)
+    gr = (g2[:, :nl] + (Wt @ (g2[:, nl:] + (Hw @ w0[:, :, None])[:, :, 0])[:, :, None]
+                        )[:, :, 0]).ravel()
+    Ao = Ab[:, other]  # (n, ro, per)
+    Aow = Ao[:, :, nl:]
+    shift = (Aow @ w0[:, :, None])[:, :, 0]
+    lbw = M["lbx"].reshape(n, per)[:, nl:]
+    ubw = M["ubx"].reshape(n, per)[:, nl:]
+    tb, ib = np.nonzero(np.isfinite(lbw) | np.isfinite(ubw))  # the friction torques
+    ro, nb = other.size, tb.size
+    Ar = np.zeros((n * ro + nb, n * nl))
+    Ar[:n * ro].reshape(n, ro, n, nl)[tt, :, tt, :] = Ao[:, :, :nl] + Aow @ W
+    Ar[n * ro:].reshape(nb, n, nl)[np.arange(nb), tb] = W[tb, ib]
+    lba = np.concatenate([(lba2[:, other] - shift).ravel(), lbw[tb, ib] - w0[tb, ib]])
+    uba = np.concatenate([(uba2[:, other] - shift).ravel(), ubw[tb, ib] - w0[tb, ib]])
     reduced = {"h": Hr, "g": gr, "a": Ar, "lba": lba, "uba": uba,
                "lbx": M["lbx"][lam], "ubx": M["ubx"][lam]}
-    return _Reduction(reduced, lam, w, W, w0)
+    return _Reduction(reduced, lam, W, w0)
 
 
 LDP_WARM_TOL = 1e-12
