@@ -172,6 +172,9 @@ def _torque_axes(a_w: Vec) -> Vec:
     return np.column_stack([u1, u2, a])
 
 
+_REG_STATIC = REGULARISATION * np.outer(NULL_VECTOR, NULL_VECTOR)
+"""ρ ννᵀ: the static pyramid's null-space regulariser (assemble's Hessian term, halved)."""
+
 _AXES: dict[bytes, Vec] = {}
 """`_torque_axes` of a world axis, by its bytes: consecutive windows share all frames but one."""
 
@@ -246,7 +249,7 @@ def assemble(P: JointWindowProblem, axes: Vec | None = None, RF: Vec | None = No
     Hl[at[:-1], ac, :, at[1:], ac, :] = off
     Hl[at[1:], ac, :, at[:-1], ac, :] = off.transpose(0, 1, 3, 2)
     g2[0, :4 * m] = (-2.0 * (P.F[:, 0].transpose(0, 2, 1) @ P.f_prev[:, :, None])).ravel()
-    reg_static = REGULARISATION * np.outer(NULL_VECTOR, NULL_VECTOR)
+    reg_static = _REG_STATIC
     st = P.static.T[:, :, None, None]  # (n, m, 1, 1)
     Hl[at, ac, :, at, ac, :] += 2 * (st * reg_static + ((1 - st) * REGULARISATION)
                                      * (np.eye(4) * (1 - P.free.transpose(1, 0, 2))[:, :, None, :]))
@@ -591,7 +594,7 @@ def solve(P: JointWindowProblem, solver: str = "daqp", start: Vec | None = None
         x, ok, status = _solve_conic(M, solver)
     eq = M["lba"] == M["uba"]
     if not (np.all(np.isfinite(x))
-            and float(np.max(np.abs(M["a"][eq] @ x - M["lba"][eq]), initial=0.0)) <= EXACT_TOL):
+            and float(np.max(np.abs((M["a"] @ x)[eq] - M["lba"][eq]), initial=0.0)) <= EXACT_TOL):
         x = polish(M, x)
     m, n, J, n_obj = P.F.shape[0], P.n, len(P.joints), P.R.shape[0]
     per = 4 * m + JOINT_VARIABLES * J
