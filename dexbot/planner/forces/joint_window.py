@@ -243,7 +243,9 @@ def assemble(P: JointWindowProblem, axes: Vec | None = None, RF: Vec | None = No
     FF = P.F.transpose(1, 0, 2, 3)  # (n, m, 3, 4)
     cc = np.arange(m)
     at, ac = tt[:, None], cc[None, :]  # every (frame, contact) at once
-    Hl = np.zeros((n, m, 4, n, m, 4))  # the λ block, H[t, c, i, t', c', i']
+    # the λ block, H[t, c, i, t', c', i']: a view of H (splitting a frame's λ axis into
+    # (contact, edge) needs no copy)
+    Hl = H4[:, :4 * m, :, :4 * m].reshape(n, m, 4, n, m, 4)
     Hl[at, ac, :, at, ac, :] = twice * np.einsum("tcki,tckj->tcij", FF, FF)
     off = -2.0 * np.einsum("tcki,tckj->tcij", FF[:-1], FF[1:])
     Hl[at[:-1], ac, :, at[1:], ac, :] = off
@@ -253,7 +255,6 @@ def assemble(P: JointWindowProblem, axes: Vec | None = None, RF: Vec | None = No
     st = P.static.T[:, :, None, None]  # (n, m, 1, 1)
     Hl[at, ac, :, at, ac, :] += 2 * (st * reg_static + ((1 - st) * REGULARISATION)
                                      * (np.eye(4) * (1 - P.free.transpose(1, 0, 2))[:, :, None, :]))
-    H4[:, :4 * m, :, :4 * m] = Hl.reshape(n, 4 * m, n, 4 * m)
     for j in range(J):
         H4[tt, wj(j), tt, wj(j)] += 2 * REGULARISATION * np.eye(JOINT_VARIABLES)
     # rows: per frame, 6 per object, then one grip row per contact, then the torque caps
