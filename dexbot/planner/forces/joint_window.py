@@ -465,6 +465,9 @@ LDP_WARM_TOL = 1e-12
 """A bound or row of the warm start within this (relative to 1 + |value|) of its limit
 starts in DAQP's working set (`_solve_ldp`; DAQP's own `primal_start` takes the same set)."""
 
+LDP_MODELS_KEPT = 16
+"""`daqp.Model`s (one per problem size) kept per thread."""
+
 _LDP_MODELS = threading.local()
 """Per thread: (variables, rows) -> the `daqp.Model` of `_solve_ldp` (its workspace)."""
 
@@ -543,6 +546,8 @@ def _solve_ldp(H: Vec, g: Vec, A: Vec, bu: Vec, bl: Vec, sense: NDArray[np.intc]
     settings = {**DAQP_OPTIONS, "eq_reduction": -1, "iter_limit": 3 * nx + 50}
     model = models.pop((nx, na), None)
     if model is None:
+        if len(models) >= LDP_MODELS_KEPT:  # a long batch of varied tasks: bound the memory
+            models.clear()
         model = daqp.Model()
         model.settings = settings
         flag, _ = model.setup(np.eye(nx), f, L, bu, bl, sense)
