@@ -83,3 +83,47 @@ def test_an_indefinite_hessian_falls_back_to_the_dense_form(monkeypatch):
     got, ok, status = joint_window._solve_daqp(M, want)
     assert ok and status == "daqp exit flag 1"
     assert np.max(np.abs(got - want)) <= 1e-8 * (1.0 + np.max(np.abs(want)))
+
+
+def _block_tridiagonal(rng: np.random.Generator, b: int = 8, n: int = 5) -> np.ndarray:
+    """BᵀB + εI with B upper block bidiagonal: a definite block-tridiagonal H."""
+    B = np.zeros((n * b, n * b))
+    for t in range(n):
+        B[t * b:(t + 1) * b, t * b:(t + 1) * b] = rng.normal(size=(b, b))
+        if t + 1 < n:
+            B[t * b:(t + 1) * b, (t + 1) * b:(t + 2) * b] = rng.normal(size=(b, b))
+    return B.T @ B + 1e-3 * np.eye(n * b)
+
+
+def test_block_factor_is_the_dense_inverse_factor():
+    from scipy.linalg.lapack import dpotrf, dtrtri
+
+    rng = np.random.default_rng(7)
+    H = _block_tridiagonal(rng)
+    X = joint_window._block_tridiagonal_inverse_factor(H, 8)
+    assert X is not None
+    assert np.array_equal(X, np.triu(X))
+    np.testing.assert_allclose(X.T @ H @ X, np.eye(40), rtol=0, atol=1e-9)
+    dense = np.triu(dtrtri(dpotrf(H, lower=0, clean=1)[0], lower=0)[0])
+    np.testing.assert_allclose(X, dense, rtol=0, atol=1e-9 * np.abs(dense).max())
+    coupled = H.copy()
+    coupled[0, -1] = coupled[-1, 0] = 1e-6  # frames 0 and 4 coupled: not block tridiagonal
+    assert joint_window._block_tridiagonal_inverse_factor(coupled, 8) is None
+    assert joint_window._block_tridiagonal_inverse_factor(-H, 8) is None  # not definite
+    assert joint_window._block_tridiagonal_inverse_factor(H, 7) is None  # no such blocks
+
+
+def test_block_tridiagonal_window_solves_as_the_dense_one(monkeypatch):
+    rng = np.random.default_rng(9)
+    M = _window(rng, nx=40)
+    M["h"] = _block_tridiagonal(rng)
+    want = _dense(M)
+    factor = joint_window._block_tridiagonal_inverse_factor
+    used = []
+    monkeypatch.setattr(joint_window, "_block_tridiagonal_inverse_factor",
+                        lambda H, b: used.append(b) or factor(H, b))
+    for start in (None, want):
+        got, ok, status = joint_window._solve_daqp(M, start, block=8)
+        assert ok, status
+        assert np.max(np.abs(got - want)) <= 1e-8 * (1.0 + np.max(np.abs(want)))
+    assert used == [8, 8]

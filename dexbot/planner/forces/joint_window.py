@@ -37,7 +37,7 @@ from dataclasses import dataclass
 import casadi as cs
 import numpy as np
 from numpy.typing import NDArray
-from scipy.linalg.lapack import dpotrf, dtrtri
+from scipy.linalg.lapack import dpotrf, dtrtri, dtrtrs
 
 from dexbot.planner.forces.assembly import NULL_VECTOR, REGULARISATION
 from dexbot.planner.forces.problem import ACCEPT_RTOL
@@ -472,7 +472,8 @@ _LDP_MODELS = threading.local()
 """Per thread: (variables, rows) -> the `daqp.Model` of `_solve_ldp` (its workspace)."""
 
 
-def _solve_daqp(M: dict[str, Vec], start: Vec | None = None) -> tuple[Vec, bool, str]:
+def _solve_daqp(M: dict[str, Vec], start: Vec | None = None, block: int | None = None
+                ) -> tuple[Vec, bool, str]:
     """DAQP through its own Python interface (the λ fixed at zero removed), `start` (full
     length) its primal warm start (the initial active set: the constraints active there).
     First in its least-distance form with H factorised here (`_solve_ldp`); where that fails
@@ -495,7 +496,7 @@ def _solve_daqp(M: dict[str, Vec], start: Vec | None = None) -> tuple[Vec, bool,
     x0 = (None if start is None or start.size != lbx.size or not np.all(np.isfinite(start))
           else np.ascontiguousarray(start[keep]))
     x = np.zeros(len(lbx))
-    y = _solve_ldp(H, g, A, bu, bl, sense, x0)
+    y = _solve_ldp(H, g, A, bu, bl, sense, x0, block if every else None)
     if y is not None:
         x[keep] = y
         return x, True, "daqp exit flag 1 (least-distance form)"
@@ -506,8 +507,47 @@ def _solve_daqp(M: dict[str, Vec], start: Vec | None = None) -> tuple[Vec, bool,
     return x, flag == 1, f"daqp exit flag {flag}"
 
 
+def _block_tridiagonal_inverse_factor(H: Vec, b: int) -> Vec | None:
+    """R⁻¹ (upper triangular) of H = RᵀR for H block tridiagonal in b × b blocks (the reduced
+    joint window: Eq. 3 couples consecutive frames only), by blocks: R is upper block
+    bidiagonal, D_t = chol(H_tt − U_{t−1}ᵀU_{t−1}), U_t = D_t⁻ᵀ H_{t,t+1}, and R⁻¹ block row
+    by block row from the last, X_tt = D_t⁻¹, X_{t,s} = −D_t⁻¹ U_t X_{t+1,s} (a third of
+    the dense factorisation's and inversion's work). None if H has entries outside the
+    block band (then the dense factorisation decides) or is not positive definite."""
+    nx = H.shape[0]
+    if b <= 0 or nx % b or nx == b:
+        return None
+    n = nx // b
+    H4 = H.reshape(n, b, n, b)
+    tt = np.arange(n)
+    band = np.count_nonzero(H4[tt, :, tt, :]) + 2 * np.count_nonzero(H4[tt[:-1], :, tt[1:], :])
+    if band != np.count_nonzero(H):
+        return None
+    D, U = [], []
+    S = H4[0, :, 0, :]
+    for t in range(n):
+        Dt, info = dpotrf(S, lower=0, clean=1)
+        if info != 0:
+            return None
+        D.append(Dt)
+        if t + 1 < n:
+            Ut, info = dtrtrs(Dt, H4[t, :, t + 1, :], lower=0, trans=1)
+            U.append(Ut)
+            S = H4[t + 1, :, t + 1, :] - Ut.T @ Ut
+    X = np.zeros((nx, nx))
+    for t in range(n - 1, -1, -1):
+        Dinv, info = dtrtri(D[t], lower=0)
+        if info != 0:
+            return None
+        rows = slice(t * b, (t + 1) * b)
+        X[rows, rows] = Dinv
+        if t + 1 < n:
+            X[rows, (t + 1) * b:] = -(Dinv @ U[t]) @ X[(t + 1) * b:(t + 2) * b, (t + 1) * b:]
+    return X
+
+
 def _solve_ldp(H: Vec, g: Vec, A: Vec, bu: Vec, bl: Vec, sense: NDArray[np.intc],
-               start: Vec | None) -> Vec | None:
+               start: Vec | None, block: int | None = None) -> Vec | None:
     """min ½xᵀHx + gᵀx, bl ≤ [x; Ax] ≤ bu (`sense` as DAQP's) by DAQP in its least-distance
     form, z = Rx with H = RᵀR (R from LAPACK): min ½‖z‖² + (R⁻ᵀg)ᵀz subject to the bounds
     on [R⁻¹; AR⁻¹]z, the problem DAQP itself builds from a dense H, with its Cholesky
@@ -520,12 +560,14 @@ def _solve_ldp(H: Vec, g: Vec, A: Vec, bu: Vec, bl: Vec, sense: NDArray[np.intc]
 
     from dexbot.planner.forces.window_qp import DAQP_ACTIVE, DAQP_LOWER, DAQP_OPTIONS
 
-    R, info = dpotrf(H, lower=0, clean=1)
-    if info != 0:
-        return None
-    R_inv, info = dtrtri(R, lower=0)  # the lower triangle stays R's: zero
-    if info != 0:
-        return None
+    R_inv = None if block is None else _block_tridiagonal_inverse_factor(H, block)
+    if R_inv is None:
+        R, info = dpotrf(H, lower=0, clean=1)
+        if info != 0:
+            return None
+        R_inv, info = dtrtri(R, lower=0)  # the lower triangle stays R's: zero
+        if info != 0:
+            return None
     nx, na = H.shape[0], A.shape[0]
     L = np.empty((nx + na, nx))
     L[:nx] = R_inv
@@ -592,7 +634,7 @@ def solve(P: JointWindowProblem, solver: str = "daqp", start: Vec | None = None
     red = reduce_joints(P, M) if solver == "daqp" else None
     if red is not None:
         y, ok, status = _solve_daqp(red.M, None if start is None or start.size != M["g"].size
-                                    else start[red.lam])
+                                    else start[red.lam], 4 * P.F.shape[0])  # λ per frame
         x = red.full(y)
     elif solver == "daqp":
         x, ok, status = _solve_daqp(M, start)
