@@ -101,6 +101,8 @@ class ObjectsForceStage:
         count = int(n_frames) + self.n + 1
         frames = range(count)
         self.states = [task.object_states(frames, o.name) for o in task.objects]
+        self._R = np.array([s.rotation for s in self.states])  # (n_obj, count, 3, 3)
+        self._c = np.array([s.position_m for s in self.states])  # (n_obj, count, 3)
         self.b = np.array([
             required_wrench(s, o.mass_kg, o.inertia_kg_m2) - external_wrench(
                 tuple(w for w in task.external_wrenches
@@ -212,8 +214,7 @@ class ObjectsForceStage:
             if JT is not None:
                 JT = np.concatenate([JT, np.zeros((e, *JT.shape[1:]))])
         return JointWindowProblem(
-            R=np.array([s.rotation[idx] for s in self.states]),
-            c=np.array([s.position_m[idx] for s in self.states]),
+            R=self._R[:, idx], c=self._c[:, idx],
             b=self.b[:, idx], F=F, free=free, static=static, obj=obj, p=p,
             f_prev=np.array([self.applied.get(i, np.zeros(3)) for i in ids]).reshape(-1, 3),
             fmax=self.fmax, fmin=self.fmin, joints=self.joints,
