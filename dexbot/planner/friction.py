@@ -81,14 +81,22 @@ def tangent_frame(
     Computed on Python floats (the loop calls it a few times per contact and frame; numpy's
     per-call overhead on 3-vectors is most of the cost)."""
     px, py, pz = np.asarray(push, dtype=float).reshape(3).tolist()
+    ref = None if tangent is None else np.asarray(tangent, dtype=float).reshape(3).tolist()
+    n, t1, t2 = _frame_floats(px, py, pz, ref)
+    return np.array(n), np.array(t1), np.array(t2)
+
+
+def _frame_floats(px: float, py: float, pz: float, ref: list[float] | None
+                  ) -> tuple[tuple[float, float, float], ...]:
+    """`tangent_frame` on floats: (n, t1, t2) as tuples."""
     norm = math.sqrt(px * px + py * py + pz * pz)
     if not math.isfinite(norm) or norm < 1e-12:
         raise PlanningError(f"push: expected a non-zero finite 3-vector, found {[px, py, pz]}")
     nx, ny, nz = px / norm, py / norm, pz / norm
-    if tangent is None:
+    if ref is None:
         rx, ry, rz = default_tangent(np.array([nx, ny, nz])).tolist()
     else:
-        rx, ry, rz = np.asarray(tangent, dtype=float).reshape(3).tolist()
+        rx, ry, rz = ref
     d = rx * nx + ry * ny + rz * nz
     ax, ay, az = rx - d * nx, ry - d * ny, rz - d * nz
     norm = math.sqrt(ax * ax + ay * ay + az * az)
@@ -98,8 +106,8 @@ def tangent_frame(
             "expected a reference direction with a tangential component"
         )
     ax, ay, az = ax / norm, ay / norm, az / norm
-    return (np.array([nx, ny, nz]), np.array([ax, ay, az]),
-            np.array([ny * az - nz * ay, nz * ax - nx * az, nx * ay - ny * ax]))
+    return ((nx, ny, nz), (ax, ay, az),
+            (ny * az - nz * ay, nz * ax - nx * az, nx * ay - ny * ax))
 
 
 def static_basis(
@@ -163,6 +171,50 @@ def friction_ratios(forces: NDArray[np.float64], push: NDArray[np.float64], mu: 
     if mu == 0.0:
         ratio[~no_push] = np.where(tang[~no_push] <= 1e-12, 0.0, np.inf)
     return ratio
+
+
+def static_bases(push: NDArray[np.float64], mu: NDArray[np.float64] | float,
+                 tangent: NDArray[np.float64] | None = None) -> NDArray[np.float64]:
+    """`static_basis` of k contacts at once: push (k, 3), μ (k,) or one, tangent (k, 3) with
+    a NaN row (or None for all) where the contact has no reference (`default_tangent`).
+    Returns (k, 3, 4), bit for bit `static_basis` of each (the same operations on Python
+    floats, one array made at the end: numpy's per-call overhead on 3-vectors would cost more
+    than the arithmetic). Raises as `static_basis` does."""
+    P = np.asarray(push, dtype=float).reshape(-1, 3)
+    k = P.shape[0]
+    mus = np.broadcast_to(np.asarray(mu, dtype=float), (k,)).tolist()
+    refs = (None if tangent is None
+            else np.asarray(tangent, dtype=float).reshape(k, 3).tolist())
+    out = []
+    for i, (px, py, pz) in enumerate(P.tolist()):
+        m = mus[i]
+        if not m >= 0.0:
+            raise ValueError(f"friction coefficient: expected μ ≥ 0, found {m}")
+        ref = None if refs is None or any(math.isnan(v) for v in refs[i]) else refs[i]
+        n, t1, t2 = _frame_floats(px, py, pz, ref)
+        out.append([[n[j] + m * t1[j], n[j] - m * t1[j], n[j] + m * t2[j], n[j] - m * t2[j]]
+                    for j in range(3)])
+    return np.array(out, dtype=float).reshape(k, 3, 4)
+
+
+def pyramid_ratios(lam: NDArray[np.float64], mu: NDArray[np.float64] | float
+                   ) -> NDArray[np.float64]:
+    """`friction_ratio` of static-pyramid forces f = B λ from their λ (..., 4) directly: with
+    B = [n ± μt1, n ± μt2] (orthonormal n, t1, t2) f·n = Σλ, f·t1 = μ(λ1 − λ2) and f·t2 =
+    μ(λ3 − λ4), so the ratio is (|λ1 − λ2| + |λ3 − λ4|) / Σλ, with `friction_ratio`'s rules
+    where f·n ≤ 1e-12 or μ = 0. `mu` broadcasts against lam[..., 0]."""
+    lam = np.asarray(lam, dtype=float)
+    normal = lam.sum(axis=-1)
+    spread = np.abs(lam[..., 0] - lam[..., 1]) + np.abs(lam[..., 2] - lam[..., 3])
+    pushed = normal > 1e-12
+    ratio = np.divide(spread, normal, out=np.zeros(normal.shape), where=pushed)
+    mu_b = np.asarray(mu, dtype=float)
+    if pushed.all() and mu_b.min(initial=np.inf) > 0.0:
+        return ratio
+    mu_b = np.broadcast_to(mu_b, normal.shape)
+    small = mu_b * spread <= 1e-12  # the tangential force
+    ratio = np.where(pushed, ratio, np.where(small & (np.abs(normal) <= 1e-12), 0.0, np.inf))
+    return np.where(pushed & (mu_b == 0.0), np.where(small, 0.0, np.inf), ratio)
 
 
 # -- casadi form (for the hand motion synthesis, where the normal depends on p) --------------

@@ -31,11 +31,13 @@ relative.
 from __future__ import annotations
 
 import functools
+import threading
 from dataclasses import dataclass
 
 import casadi as cs
 import numpy as np
 from numpy.typing import NDArray
+from scipy.linalg.lapack import dpotrf, dtrtri, dtrtrs
 
 from dexbot.planner.forces.assembly import NULL_VECTOR, REGULARISATION
 from dexbot.planner.forces.problem import ACCEPT_RTOL
@@ -170,6 +172,9 @@ def _torque_axes(a_w: Vec) -> Vec:
     return np.column_stack([u1, u2, a])
 
 
+_REG_STATIC = REGULARISATION * np.outer(NULL_VECTOR, NULL_VECTOR)
+"""ρ ννᵀ: the static pyramid's null-space regulariser (assemble's Hessian term, halved)."""
+
 _AXES: dict[bytes, Vec] = {}
 """`_torque_axes` of a world axis, by its bytes: consecutive windows share all frames but one."""
 
@@ -238,17 +243,18 @@ def assemble(P: JointWindowProblem, axes: Vec | None = None, RF: Vec | None = No
     FF = P.F.transpose(1, 0, 2, 3)  # (n, m, 3, 4)
     cc = np.arange(m)
     at, ac = tt[:, None], cc[None, :]  # every (frame, contact) at once
-    Hl = np.zeros((n, m, 4, n, m, 4))  # the λ block, H[t, c, i, t', c', i']
+    # the λ block, H[t, c, i, t', c', i']: a view of H (splitting a frame's λ axis into
+    # (contact, edge) needs no copy)
+    Hl = H4[:, :4 * m, :, :4 * m].reshape(n, m, 4, n, m, 4)
     Hl[at, ac, :, at, ac, :] = twice * np.einsum("tcki,tckj->tcij", FF, FF)
     off = -2.0 * np.einsum("tcki,tckj->tcij", FF[:-1], FF[1:])
     Hl[at[:-1], ac, :, at[1:], ac, :] = off
     Hl[at[1:], ac, :, at[:-1], ac, :] = off.transpose(0, 1, 3, 2)
     g2[0, :4 * m] = (-2.0 * (P.F[:, 0].transpose(0, 2, 1) @ P.f_prev[:, :, None])).ravel()
-    reg_static = REGULARISATION * np.outer(NULL_VECTOR, NULL_VECTOR)
+    reg_static = _REG_STATIC
     st = P.static.T[:, :, None, None]  # (n, m, 1, 1)
     Hl[at, ac, :, at, ac, :] += 2 * (st * reg_static + ((1 - st) * REGULARISATION)
                                      * (np.eye(4) * (1 - P.free.transpose(1, 0, 2))[:, :, None, :]))
-    H4[:, :4 * m, :, :4 * m] = Hl.reshape(n, 4 * m, n, 4 * m)
     for j in range(J):
         H4[tt, wj(j), tt, wj(j)] += 2 * REGULARISATION * np.eye(JOINT_VARIABLES)
     # rows: per frame, 6 per object, then one grip row per contact, then the torque caps
@@ -261,7 +267,12 @@ def assemble(P: JointWindowProblem, axes: Vec | None = None, RF: Vec | None = No
     child, parent = _joint_maps(P, _joint_axes(P) if axes is None else axes)
     RF = P.bases_world() if RF is None else RF  # (m, n, 3, 4)
     Rp = np.einsum("ctij,cj->cti", P.R[P.obj], P.p)  # (m, n, 3) contact points about c_o
-    GF = np.concatenate([RF, np.cross(Rp[:, :, :, None], RF, axis=2)], axis=2)
+    GF = np.empty((m, n, 6, 4))  # [R F; (R p) × (R F)] by components (np.cross: 5× slower)
+    GF[:, :, :3] = RF
+    r0, r1, r2 = (Rp[:, :, i, None] for i in range(3))
+    GF[:, :, 3] = r1 * RF[:, :, 2] - r2 * RF[:, :, 1]
+    GF[:, :, 4] = r2 * RF[:, :, 0] - r0 * RF[:, :, 2]
+    GF[:, :, 5] = r0 * RF[:, :, 1] - r1 * RF[:, :, 0]
     obj_rows = (6 * P.obj[:, None] + np.arange(6))[None, :, :, None]  # (1, m, 6, 1)
     lam_cols = (4 * cc[:, None] + np.arange(4))[None, :, None, :]  # (1, m, 1, 4)
     att = tt[:, None, None, None]
@@ -364,36 +375,35 @@ def polish(M: dict[str, Vec], x: Vec) -> Vec:
 
 @dataclass(frozen=True)
 class _Reduction:
-    """The window with the joint variables eliminated: x[lam] = λ, x[w] = W λ + w0
-    (`reduce_joints`)."""
+    """The window with the joint variables eliminated: x[lam] = λ and, per frame t,
+    w_t = W_t λ_t + w0_t (`reduce_joints`)."""
 
     M: dict[str, Vec]
     lam: NDArray[np.int64]  # indices of λ in x
-    w: NDArray[np.int64]  # indices of the joint variables in x
-    W: Vec  # (nw, nλ): w = W λ + w0
-    w0: Vec  # (nw,)
+    W: Vec  # (n, nw, nλ per frame)
+    w0: Vec  # (n, nw)
 
     def full(self, y: Vec) -> Vec:
-        x = np.zeros(self.lam.size + self.w.size)
-        x[self.lam] = y
-        x[self.w] = self.W @ y + self.w0
-        return x
+        n, nw, nl = self.W.shape
+        X = np.empty((n, nl + nw))
+        Y = y.reshape(n, nl)
+        X[:, :nl] = Y
+        X[:, nl:] = (self.W @ Y[:, :, None])[:, :, 0] + self.w0
+        return X.ravel()
 
 
 @functools.lru_cache(maxsize=64)
 def _reduction_indices(m: int, n: int, n_obj: int, children: tuple[int, ...], extra: int = 0
                        ) -> tuple[NDArray[np.int64], ...]:
     """Indices of `reduce_joints` for m contacts, n frames, n_obj objects, the joints'
-    children and `extra` rows per frame after the grip rows (torque caps, spring): λ and w in
-    x (frame-major), the children's Newton–Euler rows and the others."""
+    children and `extra` rows per frame after the grip rows (torque caps, spring): λ in x
+    (frame-major), and within a frame's rows the children's Newton–Euler rows and the
+    others."""
     J = len(children)
     per, rows = 4 * m + JOINT_VARIABLES * J, 6 * n_obj + m + extra
-    frame_var = np.arange(n)[:, None] * per
-    lam = (frame_var + np.arange(4 * m)).ravel()
-    w = (frame_var + 4 * m + np.arange(JOINT_VARIABLES * J)).ravel()
-    child = (np.arange(n)[:, None] * rows + np.concatenate(
-        [6 * c + np.arange(6) for c in children])).ravel()
-    return lam, w, child, np.setdiff1d(np.arange(n * rows), child)
+    lam = (np.arange(n)[:, None] * per + np.arange(4 * m)).ravel()
+    child = np.concatenate([6 * c + np.arange(6) for c in children])
+    return lam, child, np.setdiff1d(np.arange(rows), child)
 
 
 def reduce_joints(P: JointWindowProblem, M: dict[str, Vec]) -> _Reduction | None:
@@ -403,51 +413,73 @@ def reduce_joints(P: JointWindowProblem, M: dict[str, Vec]) -> _Reduction | None
     the objective (ρ‖w‖² becomes a quadratic in λ), the parent's and the grip rows, and the
     bounds of w (the friction torque's) become rows on λ. The same QP with 36 fewer variables
     and equality rows per joint and window: DAQP's set-up, most of its time here, shrinks
-    with them. C is block diagonal by frame and joint unless a child is another joint's
-    parent (a chain: then block triangular, solved whole). None when an object is the child
-    of two joints (then C is not square)."""
+    with them. Every row, the joint variables' Hessian and C are block diagonal by frame
+    (only Eq. 3 couples frames, and only the λ), so the substitution is made per frame: C_t
+    is the (6J × 6J) map of frame t's joint variables in its children's rows (block
+    triangular for a chain, a child that is another joint's parent). The reduced rows keep
+    the full rows' order (frame-major, the children's left out), then the bounded joint
+    variables' rows. None when an object is the child of two joints (then C is not square)."""
     children = tuple(jt.child for jt in P.joints)
     if not children or len(set(children)) < len(children):
         return None
-    lam, w, child, other = _reduction_indices(P.F.shape[0], P.n, P.R.shape[0], children,
-                                              P.n_torque + int(P.spring is not None))
+    m, n = P.F.shape[0], P.n
+    lam, child, other = _reduction_indices(m, n, P.R.shape[0], children,
+                                           P.n_torque + int(P.spring is not None))
     A, H, g = M["a"], M["h"], M["g"]
-    # frame-major x: each frame's λ, then its joint variables; slices, not fancy indexing
-    n, nl = P.n, 4 * P.F.shape[0]
-    A3, H4 = A.reshape(A.shape[0], n, -1), H.reshape(n, H.shape[0] // n, n, -1)
-    Al = A3[:, :, :nl].reshape(A.shape[0], lam.size)  # A[:, lam]
-    Aw = A3[:, :, nl:].reshape(A.shape[0], w.size)  # A[:, w]
-    C, G, b = Aw[child], Al[child], M["lba"][child]
-    blocks = child.size // 6
-    C4 = C.reshape(blocks, 6, blocks, 6)
-    diagonal = C4[np.arange(blocks), :, np.arange(blocks), :]  # (blocks, 6, 6)
-    if np.count_nonzero(C) == np.count_nonzero(diagonal):
-        # one 6×6 block per (frame, joint): invert the blocks
-        Ci = np.linalg.inv(diagonal)
-        W = -np.einsum("bij,bjk->bik", Ci, G.reshape(blocks, 6, lam.size)
-                       ).reshape(child.size, lam.size)  # w = W λ + w0
-        w0 = np.einsum("bij,bj->bi", Ci, b.reshape(blocks, 6)).ravel()
-    else:  # a chain (a child that is another joint's parent): C block triangular
-        W = -np.linalg.solve(C, G)
-        w0 = np.linalg.solve(C, b)
-    Hw = H4[:, nl:, :, nl:].reshape(w.size, w.size)  # H[w][:, w]
-    Hr = H4[:, :nl, :, :nl].reshape(lam.size, lam.size) + W.T @ Hw @ W  # no λ–w coupling
-    gr = g[lam] + W.T @ (g[w] + Hw @ w0)
-    bounded = np.flatnonzero(np.isfinite(M["lbx"][w]) | np.isfinite(M["ubx"][w]))
-    Aow = Aw[other]
-    shift = Aow @ w0
-    Ar = np.vstack([Al[other] + Aow @ W, W[bounded]])
-    lba = np.concatenate([M["lba"][other] - shift, M["lbx"][w][bounded] - w0[bounded]])
-    uba = np.concatenate([M["uba"][other] - shift, M["ubx"][w][bounded] - w0[bounded]])
+    nl = 4 * m
+    per = H.shape[0] // n
+    rows = A.shape[0] // n
+    tt = np.arange(n)
+    Ab = A.reshape(n, rows, n, per)[tt, :, tt, :]  # (n, rows, per): each frame's block
+    lba2, uba2 = M["lba"].reshape(n, rows), M["uba"].reshape(n, rows)
+    C, G = Ab[:, child, nl:], Ab[:, child, :nl]  # (n, nw, nw), (n, nw, nl)
+    Ci = np.linalg.inv(C)
+    W = -(Ci @ G)  # w_t = W_t λ_t + w0_t
+    w0 = (Ci @ lba2[:, child, None])[:, :, 0]
+    H4 = H.reshape(n, per, n, per)
+    Hw = H4[tt, nl:, tt, nl:]  # (n, nw, nw): no joint term couples frames, none λ and w
+    Wt = W.transpose(0, 2, 1)
+    Hr = H4[:, :nl, :, :nl].reshape(n * nl, n * nl)  # a copy: H[λ][:, λ]
+    Hr.reshape(n, nl, n, nl)[tt, :, tt, :] += Wt @ Hw @ W
+    g2 = g.reshape(n, per)
+    gr = (g2[:, :nl] + (Wt @ (g2[:, nl:] + (Hw @ w0[:, :, None])[:, :, 0])[:, :, None]
+                        )[:, :, 0]).ravel()
+    Ao = Ab[:, other]  # (n, ro, per)
+    Aow = Ao[:, :, nl:]
+    shift = (Aow @ w0[:, :, None])[:, :, 0]
+    lbw = M["lbx"].reshape(n, per)[:, nl:]
+    ubw = M["ubx"].reshape(n, per)[:, nl:]
+    tb, ib = np.nonzero(np.isfinite(lbw) | np.isfinite(ubw))  # the friction torques
+    ro, nb = other.size, tb.size
+    Ar = np.zeros((n * ro + nb, n * nl))
+    Ar[:n * ro].reshape(n, ro, n, nl)[tt, :, tt, :] = Ao[:, :, :nl] + Aow @ W
+    Ar[n * ro:].reshape(nb, n, nl)[np.arange(nb), tb] = W[tb, ib]
+    lba = np.concatenate([(lba2[:, other] - shift).ravel(), lbw[tb, ib] - w0[tb, ib]])
+    uba = np.concatenate([(uba2[:, other] - shift).ravel(), ubw[tb, ib] - w0[tb, ib]])
     reduced = {"h": Hr, "g": gr, "a": Ar, "lba": lba, "uba": uba,
                "lbx": M["lbx"][lam], "ubx": M["ubx"][lam]}
-    return _Reduction(reduced, lam, w, W, w0)
+    return _Reduction(reduced, lam, W, w0)
 
 
-def _solve_daqp(M: dict[str, Vec], start: Vec | None = None) -> tuple[Vec, bool, str]:
-    """DAQP through its own Python interface (dense; the λ fixed at zero removed), as
-    `window_qp.DaqpWindowQP` does below its least-distance size; `start` (full length) its
-    primal warm start (DAQP takes its initial active set from it)."""
+LDP_WARM_TOL = 1e-12
+"""A bound or row of the warm start within this (relative to 1 + |value|) of its limit
+starts in DAQP's working set (`_solve_ldp`; DAQP's own `primal_start` takes the same set)."""
+
+LDP_MODELS_KEPT = 16
+"""`daqp.Model`s (one per problem size) kept per thread."""
+
+_LDP_MODELS = threading.local()
+"""Per thread: (variables, rows) -> the `daqp.Model` of `_solve_ldp` (its workspace)."""
+
+
+def _solve_daqp(M: dict[str, Vec], start: Vec | None = None, block: int | None = None
+                ) -> tuple[Vec, bool, str]:
+    """DAQP through its own Python interface (the λ fixed at zero removed), `start` (full
+    length) its primal warm start (the initial active set: the constraints active there).
+    First in its least-distance form with H factorised here (`_solve_ldp`); where that fails
+    (H not positive definite to LAPACK, or DAQP's exit flag not 1) the dense form, where
+    DAQP factorises H itself, as `window_qp.DaqpWindowQP` does below its least-distance
+    size."""
     import daqp
 
     from dexbot.planner.forces.window_qp import DAQP_EQUALITY, DAQP_INF, DAQP_OPTIONS
@@ -460,13 +492,117 @@ def _solve_daqp(M: dict[str, Vec], start: Vec | None = None) -> tuple[Vec, bool,
     bl = np.maximum(np.concatenate([lbx[keep], M["lba"]]), -DAQP_INF)
     sense = np.where(bu == bl, DAQP_EQUALITY, 0).astype(np.intc)
     H = np.ascontiguousarray(M["h"] if every else M["h"][np.ix_(keep, keep)])
-    warm = ({} if start is None or start.size != lbx.size or not np.all(np.isfinite(start))
-            else {"primal_start": np.ascontiguousarray(start[keep])})
-    y, _, flag, _ = daqp.solve(H, np.ascontiguousarray(M["g"][keep]), A, bu, bl, sense,
-                               **DAQP_OPTIONS, iter_limit=3 * keep.size + 50, **warm)
+    g = np.ascontiguousarray(M["g"][keep])
+    x0 = (None if start is None or start.size != lbx.size or not np.all(np.isfinite(start))
+          else np.ascontiguousarray(start[keep]))
     x = np.zeros(len(lbx))
+    y = _solve_ldp(H, g, A, bu, bl, sense, x0, block if every else None)
+    if y is not None:
+        x[keep] = y
+        return x, True, "daqp exit flag 1 (least-distance form)"
+    warm = {} if x0 is None else {"primal_start": x0}
+    y, _, flag, _ = daqp.solve(H, g, A, bu, bl, sense,
+                               **DAQP_OPTIONS, iter_limit=3 * keep.size + 50, **warm)
     x[keep] = y
     return x, flag == 1, f"daqp exit flag {flag}"
+
+
+def _block_tridiagonal_inverse_factor(H: Vec, b: int) -> Vec | None:
+    """R⁻¹ (upper triangular) of H = RᵀR for H block tridiagonal in b × b blocks (the reduced
+    joint window: Eq. 3 couples consecutive frames only), by blocks: R is upper block
+    bidiagonal, D_t = chol(H_tt − U_{t−1}ᵀU_{t−1}), U_t = D_t⁻ᵀ H_{t,t+1}, and R⁻¹ block row
+    by block row from the last, X_tt = D_t⁻¹, X_{t,s} = −D_t⁻¹ U_t X_{t+1,s} (a third of
+    the dense factorisation's and inversion's work). None if H has entries outside the
+    block band (then the dense factorisation decides) or is not positive definite."""
+    nx = H.shape[0]
+    if b <= 0 or nx % b or nx == b:
+        return None
+    n = nx // b
+    H4 = H.reshape(n, b, n, b)
+    tt = np.arange(n)
+    band = np.count_nonzero(H4[tt, :, tt, :]) + 2 * np.count_nonzero(H4[tt[:-1], :, tt[1:], :])
+    if band != np.count_nonzero(H):
+        return None
+    D, U = [], []
+    S = H4[0, :, 0, :]
+    for t in range(n):
+        Dt, info = dpotrf(S, lower=0, clean=1)
+        if info != 0:
+            return None
+        D.append(Dt)
+        if t + 1 < n:
+            Ut, info = dtrtrs(Dt, H4[t, :, t + 1, :], lower=0, trans=1)
+            U.append(Ut)
+            S = H4[t + 1, :, t + 1, :] - Ut.T @ Ut
+    X = np.zeros((nx, nx))
+    for t in range(n - 1, -1, -1):
+        Dinv, info = dtrtri(D[t], lower=0)
+        if info != 0:
+            return None
+        rows = slice(t * b, (t + 1) * b)
+        X[rows, rows] = Dinv
+        if t + 1 < n:
+            X[rows, (t + 1) * b:] = -(Dinv @ U[t]) @ X[(t + 1) * b:(t + 2) * b, (t + 1) * b:]
+    return X
+
+
+def _solve_ldp(H: Vec, g: Vec, A: Vec, bu: Vec, bl: Vec, sense: NDArray[np.intc],
+               start: Vec | None, block: int | None = None) -> Vec | None:
+    """min ½xᵀHx + gᵀx, bl ≤ [x; Ax] ≤ bu (`sense` as DAQP's) by DAQP in its least-distance
+    form, z = Rx with H = RᵀR (R from LAPACK): min ½‖z‖² + (R⁻ᵀg)ᵀz subject to the bounds
+    on [R⁻¹; AR⁻¹]z, the problem DAQP itself builds from a dense H, with its Cholesky
+    factor, R⁻¹ and AR⁻¹ from LAPACK and BLAS instead of its own loops (bottle_twist's
+    144 × 144 window: about half of DAQP's time), and the working set started at the
+    constraints active at `start` (within `LDP_WARM_TOL`, as DAQP's `primal_start`). The
+    `daqp.Model` is kept per size and thread. None if H is not positive definite or DAQP
+    does not report an optimum."""
+    import daqp
+
+    from dexbot.planner.forces.window_qp import DAQP_ACTIVE, DAQP_LOWER, DAQP_OPTIONS
+
+    R_inv = None if block is None else _block_tridiagonal_inverse_factor(H, block)
+    if R_inv is None:
+        R, info = dpotrf(H, lower=0, clean=1)
+        if info != 0:
+            return None
+        R_inv, info = dtrtri(R, lower=0)  # the lower triangle stays R's: zero
+        if info != 0:
+            return None
+    nx, na = H.shape[0], A.shape[0]
+    L = np.empty((nx + na, nx))
+    L[:nx] = R_inv
+    np.matmul(A, R_inv, out=L[nx:])
+    f = R_inv.T @ g
+    if start is not None:
+        r = np.concatenate([start, A @ start])
+        tol = LDP_WARM_TOL * (1.0 + np.abs(r))
+        mutable = sense == 0
+        low = mutable & (np.abs(r - bl) <= tol)
+        high = mutable & ~low & (np.abs(bu - r) <= tol)
+        sense = sense.copy()
+        sense[low] = DAQP_ACTIVE | DAQP_LOWER
+        sense[high] = DAQP_ACTIVE
+    models = getattr(_LDP_MODELS, "models", None)
+    if models is None:
+        models = _LDP_MODELS.models = {}
+    settings = {**DAQP_OPTIONS, "eq_reduction": -1, "iter_limit": 3 * nx + 50}
+    model = models.pop((nx, na), None)
+    if model is None:
+        if len(models) >= LDP_MODELS_KEPT:  # a long batch of varied tasks: bound the memory
+            models.clear()
+        model = daqp.Model()
+        model.settings = settings
+        flag, _ = model.setup(np.eye(nx), f, L, bu, bl, sense)
+        model.settings = settings
+    else:
+        flag = model.update(f=f, A=L, bupper=bu, blower=bl, sense=sense)
+    if flag < 0:  # a failed set-up: a fresh model next time
+        return None
+    z, _, exitflag, _ = model.solve()
+    models[(nx, na)] = model
+    if exitflag != 1:
+        return None
+    return R_inv @ np.asarray(z)
 
 
 def _solve_conic(M: dict[str, Vec], solver: str) -> tuple[Vec, bool, str]:
@@ -498,7 +634,7 @@ def solve(P: JointWindowProblem, solver: str = "daqp", start: Vec | None = None
     red = reduce_joints(P, M) if solver == "daqp" else None
     if red is not None:
         y, ok, status = _solve_daqp(red.M, None if start is None or start.size != M["g"].size
-                                    else start[red.lam])
+                                    else start[red.lam], 4 * P.F.shape[0])  # λ per frame
         x = red.full(y)
     elif solver == "daqp":
         x, ok, status = _solve_daqp(M, start)
@@ -506,7 +642,7 @@ def solve(P: JointWindowProblem, solver: str = "daqp", start: Vec | None = None
         x, ok, status = _solve_conic(M, solver)
     eq = M["lba"] == M["uba"]
     if not (np.all(np.isfinite(x))
-            and float(np.max(np.abs(M["a"][eq] @ x - M["lba"][eq]), initial=0.0)) <= EXACT_TOL):
+            and float(np.max(np.abs((M["a"] @ x)[eq] - M["lba"][eq]), initial=0.0)) <= EXACT_TOL):
         x = polish(M, x)
     m, n, J, n_obj = P.F.shape[0], P.n, len(P.joints), P.R.shape[0]
     per = 4 * m + JOINT_VARIABLES * J
