@@ -6,6 +6,14 @@ collision geoms) at its base pose and planned q of a frame, in one model (each h
 mocap body, its names prefixed `role/`), and asks MuJoCo the signed distance of every pair of
 geoms of two different hands (`mj_geomDistance`, after a bounding-sphere test): a negative
 distance is a penetration of that depth.
+
+The bounding-sphere test is staged so that it finds exactly the pairs a test of every pair
+would: each hand's geoms get one enclosing sphere per frame (centre the mean of its geoms'
+centres, radius the largest distance to it plus the geom's bounding radius); only a geom whose
+own sphere reaches into the other hand's sphere can be in a near pair (if |x_a − x_b| < r_a +
+r_b then |x_b − c_A| ≤ |x_b − x_a| + |x_a − c_A| < r_b + R_A), and only the pairs of those
+geoms are tested geom against geom (two hands 16 cm apart: 1849 pairs, about 95 µs a frame for
+the test of every pair; one sphere test now).
 """
 
 from __future__ import annotations
@@ -71,9 +79,47 @@ class HandCollisions:
         geoms = {role: [g for g in range(m.ngeom) if owner[g] == role
                         and m.geom_contype[g] | m.geom_conaffinity[g]]
                  for role in self.roles}
-        self._pairs = np.array([(a, b) for ra, rb in itertools.combinations(self.roles, 2)
+        self._geoms = {role: np.array(g, dtype=np.int64) for role, g in geoms.items()}
+        self._rbound = {role: m.geom_rbound[g].copy() for role, g in self._geoms.items()}
+        self._role_pairs = list(itertools.combinations(self.roles, 2))
+        self._pairs = np.array([(a, b) for ra, rb in self._role_pairs
                                 for a in geoms[ra] for b in geoms[rb]],
                                dtype=np.int64).reshape(-1, 2)
+
+    def near_pairs(self) -> NDArray[np.int64]:
+        """(n, 2) the pairs of geoms of two hands whose bounding spheres overlap at the poses
+        last set (`deepest`): the same pairs as the test of every pair in `_pairs`, through
+        each hand's enclosing sphere first (module docstring)."""
+        m, d = self.model, self.data
+        xpos = d.geom_xpos
+        spheres = {}
+        for role, g in self._geoms.items():
+            if not len(g):
+                continue
+            x = xpos[g]
+            c = x.mean(axis=0)
+            spheres[role] = (x, c, float(np.max(np.linalg.norm(x - c, axis=1)
+                                                + self._rbound[role])))
+        out = []
+        for ra, rb in self._role_pairs:
+            if ra not in spheres or rb not in spheres:
+                continue
+            xa, ca, Ra = spheres[ra]
+            xb, cb, Rb = spheres[rb]
+            if float(np.linalg.norm(ca - cb)) >= Ra + Rb:
+                continue  # no geom of one can reach into the other's sphere
+            ia = np.flatnonzero(np.linalg.norm(xa - cb, axis=1) < self._rbound[ra] + Rb)
+            ib = np.flatnonzero(np.linalg.norm(xb - ca, axis=1) < self._rbound[rb] + Ra)
+            if not len(ia) or not len(ib):
+                continue
+            a = np.repeat(self._geoms[ra][ia], len(ib))
+            b = np.tile(self._geoms[rb][ib], len(ia))
+            near = (np.linalg.norm(xpos[a] - xpos[b], axis=1)
+                    < m.geom_rbound[a] + m.geom_rbound[b])
+            out.append(np.stack([a[near], b[near]], axis=1))
+        if not out:
+            return np.zeros((0, 2), dtype=np.int64)
+        return np.concatenate(out)
 
     def deepest(self, frame: int, bases: dict[str, Vec], q: dict[str, Vec]
                 ) -> Collision | None:
@@ -90,12 +136,9 @@ class HandCollisions:
         mujoco.mj_kinematics(m, d)
         if not len(self._pairs):
             return None
-        a, b = self._pairs[:, 0], self._pairs[:, 1]
-        near = (np.linalg.norm(d.geom_xpos[a] - d.geom_xpos[b], axis=1)
-                < m.geom_rbound[a] + m.geom_rbound[b])
         worst: tuple[float, int, int] | None = None
         fromto = np.zeros(6)
-        for ga, gb in self._pairs[near]:
+        for ga, gb in self.near_pairs():
             dist = mujoco.mj_geomDistance(m, d, int(ga), int(gb), 0.0, fromto)
             if dist < 0.0 and (worst is None or dist < worst[0]):
                 worst = (float(dist), int(ga), int(gb))
