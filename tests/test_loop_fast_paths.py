@@ -11,6 +11,7 @@ from scipy.spatial.transform import Rotation
 
 from dexbot.planner.hand_collisions import HandCollisions
 from dexbot.robot import Hand
+from dexbot.task import load_task
 
 
 @pytest.fixture(scope="module")
@@ -65,3 +66,53 @@ def test_staged_spheres_find_every_near_pair_and_the_deepest_penetration(two_han
             misses += 1
             assert hit is None
     assert hits >= 10 and misses >= 10  # both cases exercised
+
+
+def test_the_book_memoises_each_contacts_normal_without_changing_it():
+    """`ContactBook.object_normal` against the patch's own `normal_np` on a moving point of
+    the bottle's cylinder side and of a box face: equal to the bit, read-only, and a third
+    point evicts the oldest of the two kept."""
+    from dexbot.planner.contact_book import ContactBook
+    from dexbot.planner.contacts import detect_contacts
+    from dexbot.planner.multi import MultiPlanner
+
+    task = load_task("bottle_twist")
+    mp = MultiPlanner(task)
+    run = mp.runs[0]
+    book: ContactBook = run.book
+    q0 = task.grasp_vector(run.hand.joint_names, run.role)
+    contacts = [book.register(c, 0, q0) for c in detect_contacts(run.hand, run.task)]
+    rng = np.random.default_rng(3)
+    for c in contacts:
+        patch = book.geometry[c.id].object_patch
+        points = [np.asarray(c.p, float) + rng.normal(scale=2e-3, size=3) for _ in range(3)]
+        for p in points + points[1:] + points[:1]:
+            n = book.object_normal(c.id, p)
+            assert n.tobytes() == np.asarray(patch.normal_np(p), float).tobytes()
+            assert not n.flags.writeable
+        assert len(book._normals[c.id]) == 2
+    assert [book.number(i) for i in book.ids] == list(range(len(book.ids)))
+
+
+def test_contact_updated_is_dataclasses_replace():
+    import dataclasses
+
+    from dexbot.planner.contacts import Contact, ContactState
+
+    c = Contact("a", "link", np.zeros(3), np.ones(3), np.array([0.0, 0.0, 1.0]),
+                np.array([1.0, 0.0, 0.0]), surface="s", is_added=True, added_frame=2,
+                established_frame=5, gap_m=0.01)
+    changes = {"h": np.full(3, 0.5), "state": ContactState.SLIDING,
+               "slip_direction": np.array([0.0, 1.0, 0.0])}
+    new, ref = c.updated(**changes), dataclasses.replace(c, **changes)
+    assert type(new) is Contact
+    for f in dataclasses.fields(Contact):
+        a, b = getattr(new, f.name), getattr(ref, f.name)
+        assert (np.array_equal(a, b) if isinstance(a, np.ndarray) else a == b), f.name
+    assert c.state is ContactState.STATIC and np.array_equal(c.h, np.zeros(3))  # unchanged
+    with pytest.raises(TypeError, match="no field"):
+        c.updated(colour="red")
+    with pytest.raises(ValueError, match="needs a slip_direction"):
+        c.updated(state=ContactState.SLIDING)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        new.h = np.zeros(3)  # type: ignore[misc]

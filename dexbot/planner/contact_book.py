@@ -68,6 +68,29 @@ class ContactBook:
         self.ids: list[str] = []
         self._pos_fun: dict[str, cs.Function] = {}
         self._deformation: dict[int, float] = {}
+        self._normals: dict[str, list[tuple[bytes, Vec]]] = {}
+        self._index: dict[str, int] = {}
+
+    def object_normal(self, contact_id: str, p: Vec) -> Vec:
+        """The outward unit normal of a contact's object patch at p (object frame; its
+        `Patch.normal_np`), read-only, memoised per contact for its last two points: a frame
+        asks it at the contact's last point and at its solved one, which is the next frame's
+        last point (four calls a contact a frame become one; the same numbers)."""
+        key = np.asarray(p, dtype=np.float64).tobytes()
+        memo = self._normals.setdefault(contact_id, [])
+        for k, n in memo:
+            if k == key:
+                return n
+        n = np.array(self.geometry[contact_id].object_patch.normal_np(p), dtype=np.float64)
+        n.flags.writeable = False
+        memo.append((key, n))
+        if len(memo) > 2:
+            del memo[0]
+        return n
+
+    def number(self, contact_id: str) -> int:
+        """A contact's position in `ids` (the plan file's contact number)."""
+        return self._index[contact_id]
 
     def x_link(self, link: str, q: Vec, h: Vec, k: int) -> Vec:
         """World position of the link point h at joint angles q, the base at frame k [m]."""
@@ -182,6 +205,7 @@ class ContactBook:
         est = int(c.established_frame)
         self.geometry[c.id] = ContactGeometry(hp, op, gap0, k, est,
                                                 ContactSlot(c.link, hp, op))
+        self._index[c.id] = len(self.ids)
         self.ids.append(c.id)
         return c
 

@@ -35,7 +35,7 @@ def contact_input(book: ContactBook, c: Contact, i: int, plan: ForcePlan, k: int
     R_prev = book.states.rotation[k - 1]
     R_now = book.states.rotation[k]
     force = np.asarray(plan.forces_world[i, 0], float)
-    n_prev = R_prev @ geo.object_patch.normal_np(c.p)
+    n_prev = R_prev @ book.object_normal(c.id, c.p)
     # Slip axes T⁻¹ at p^{k-1}: t1 = friction on the hand (or any tangent), n, t3 = n × t1.
     mode = SlipMode.STICK
     ref = R_prev @ np.asarray(c.tangent, float)
@@ -87,7 +87,7 @@ def updated_contact(book: ContactBook, c: Contact, res: FrameResult, i: int, k: 
     """Contact after frame k: new points and normal, state from the relative velocity."""
     h, p = res.h[i], res.p[i]
     geo = book.geometry[c.id]
-    normal = geo.object_patch.normal_np(p)
+    normal = book.object_normal(c.id, p)
     tangent = np.asarray(c.tangent, float)
     tangent = tangent - (tangent @ normal) * normal
     nt = np.linalg.norm(tangent)
@@ -111,11 +111,10 @@ def updated_contact(book: ContactBook, c: Contact, res: FrameResult, i: int, k: 
 def force_used(book: ContactBook, c: Contact, ci: ContactInput, p_new: Vec, k: int) -> Vec:
     """B_i(p_i^k) λ_i: the planned force rotated with the normal at the solved p (Eq. 5)."""
     R = book.states.rotation[k]
-    geo = book.geometry[c.id]
-    push_old = -(R @ geo.object_patch.normal_np(ci.p_prev))
+    push_old = -(R @ book.object_normal(c.id, ci.p_prev))
     n0, a0, b0 = tangent_frame(push_old, ci.tangent)
     fhat = np.array([n0 @ ci.force, a0 @ ci.force, b0 @ ci.force])
-    push = -(R @ geo.object_patch.normal_np(p_new))
+    push = -(R @ book.object_normal(c.id, p_new))
     n1, a1, b1 = tangent_frame(push, ci.tangent)
     return np.asarray(n1 * fhat[0] + a1 * fhat[1] + b1 * fhat[2])
 
@@ -126,7 +125,7 @@ def contact_row(book: ContactBook, c: Contact, k: int, lam: Vec, force: Vec, sta
     R = book.states.rotation[k]
     return {
         "frame": k,
-        "contact_id": book.ids.index(c.id),
+        "contact_id": book.number(c.id),
         "link": c.link,
         "h": np.asarray(c.h, float).copy(),
         "p": np.asarray(c.p, float).copy(),

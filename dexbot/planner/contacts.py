@@ -102,8 +102,22 @@ class Contact:
 
     def updated(self, **changes: object) -> Contact:
         """A copy with some fields replaced, e.g. after the hand synthesis moved the contact:
-        `c.updated(h=h_new, p=p_new, state=ContactState.SLIDING, slip_direction=d)`."""
-        return dataclasses.replace(self, **changes)  # type: ignore[arg-type]
+        `c.updated(h=h_new, p=p_new, state=ContactState.SLIDING, slip_direction=d)`.
+
+        As `dataclasses.replace` (unknown fields refused, `__post_init__`'s checks run), without
+        its field-by-field `__init__` (the loop updates every contact every frame: 9 → 2 µs)."""
+        unknown = changes.keys() - _CONTACT_FIELDS
+        if unknown:
+            raise TypeError(f"Contact.updated: no field(s) {sorted(unknown)}; expected some of "
+                            f"{sorted(_CONTACT_FIELDS)}")
+        new = object.__new__(type(self))
+        new.__dict__.update(self.__dict__)
+        new.__dict__.update(changes)
+        new.__post_init__()
+        return new
+
+
+_CONTACT_FIELDS = frozenset(f.name for f in dataclasses.fields(Contact))
 
 
 # -- geometry helpers ---------------------------------------------------------------------------

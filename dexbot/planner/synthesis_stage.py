@@ -4,6 +4,8 @@ retry, Ipopt)."""
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 from numpy.typing import NDArray
 
@@ -16,8 +18,10 @@ from dexbot.planner.forces import ForcePlan
 from dexbot.planner.plan_types import PlanOptions
 from dexbot.planner.synthesis import (
     ContactInput,
+    ContactSlot,
     FrameInput,
     FrameResult,
+    HandSynthesizer,
     NLPSolver,
     SynthesisOptions,
     SynthesizerCache,
@@ -46,6 +50,24 @@ class SynthesisStage:
         self.cache = cache
         self.options = options
         self._solvers: dict[bool, list[SynthesisOptions]] = {}  # approaching -> `solvers`
+        self._synthesizers: dict[tuple[Any, ...], HandSynthesizer] = {}  # (ids, options)
+
+    def synthesizer(self, contacts: list[Contact], slots: list[ContactSlot],
+                    options: SynthesisOptions) -> tuple[HandSynthesizer, float]:
+        """The cache's synthesizer of these contacts' structure and `options`, and the time [s]
+        spent building it (0 when it existed). Memoised by the contacts' ids: a contact's slot
+        is fixed when it is made (`ContactBook.register`), so the ids fix the cache's key,
+        whose patch keys would otherwise be rounded and hashed again every frame."""
+        memo = (tuple(c.id for c in contacts), id(options))
+        syn = self._synthesizers.get(memo)
+        if syn is not None:
+            return syn, 0.0
+        book, wrist = self.book, self.book.wrist
+        n_cached = len(self.cache)
+        syn = self.cache.get([book.hand], 1, slots, options,
+                             (wrist.base_mode,) if wrist.moving else None)
+        self._synthesizers[memo] = syn
+        return syn, syn.build_time_s if len(self.cache) > n_cached else 0.0
 
     def solvers(self, inputs: list[ContactInput]) -> list[SynthesisOptions]:
         """The solvers a frame is tried with, in order: the SQP, its convexified retry, Ipopt
@@ -54,7 +76,7 @@ class SynthesisStage:
         stalls (measured on the heavy lift: it failed on 2 of the 6 approach frames before,
         4 of 6 after the retry, each failure 7-13 iterations; convexified: 4-7 iterations, all
         six)."""
-        approaching = any(np.any(ci.gap != 0) for ci in inputs)
+        approaching = any((ci.gap != 0).any() for ci in inputs)
         solvers = self._solvers.get(approaching)
         if solvers is not None:  # made once per run (options are frozen)
             return solvers
@@ -103,11 +125,8 @@ class SynthesisStage:
                 bases=[wrist.input(k)] if wrist.moving else None,
             )
             for so in self.solvers(inputs):
-                n_cached = len(self.cache)
-                syn = self.cache.get([book.hand], 1, slots, so,
-                                     (wrist.base_mode,) if wrist.moving else None)
-                if len(self.cache) > n_cached:
-                    built += syn.build_time_s
+                syn, build_s = self.synthesizer(contacts, slots, so)
+                built += build_s
                 res = syn.solve(frame)
                 if last is not None:
                     res.solve_time_s += last.solve_time_s
