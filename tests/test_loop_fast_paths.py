@@ -116,3 +116,30 @@ def test_contact_updated_is_dataclasses_replace():
         c.updated(state=ContactState.SLIDING)
     with pytest.raises(dataclasses.FrozenInstanceError):
         new.h = np.zeros(3)  # type: ignore[misc]
+
+
+def test_several_hands_reuse_their_caches_for_the_same_plan():
+    """`MultiPlanner(caches=...)`: a second plan with the first plan's per-role caches builds
+    no solver and plans the same frames bit for bit as a plan with new caches; one cache for
+    two roles, or a role the task lacks, is refused."""
+    from dexbot.errors import PlanningError
+    from dexbot.planner.multi import MultiPlanner
+    from dexbot.planner.plan_types import PlanOptions
+
+    task = load_task("carry_box_two_hands")
+    hands = {h.role: Hand.load(h.name) for h in task.hands}
+    options = PlanOptions(max_frames=4)
+    first = MultiPlanner(task, hands, options)
+    fresh = first.run()
+    caches = {r.role: r.cache for r in first.runs}
+    again = MultiPlanner(task, hands, options, caches=caches).run()
+    for role, h in fresh.hands.items():
+        assert h.stats["build_time_s"] > 0.0
+        assert again.hands[role].stats["build_time_s"] == 0.0
+        assert np.array_equal(again.hands[role].q, h.q)
+        assert np.array_equal(again.hands[role].u, h.u)
+    one = next(iter(caches.values()))
+    with pytest.raises(PlanningError, match="one SynthesizerCache per role"):
+        MultiPlanner(task, hands, options, caches={role: one for role in caches})
+    with pytest.raises(PlanningError, match="no hand of role"):
+        MultiPlanner(task, hands, options, caches={"third": one})

@@ -17,7 +17,6 @@ A task of one hand is planned by `loop.Planner`, unchanged.
 from __future__ import annotations
 
 import dataclasses
-import threading
 import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor, wait
@@ -54,20 +53,6 @@ SEPARATOR = "/"
 
 UNBOUNDED_NM = 1e9
 """The bounds [N·m] of a hand's torque-cap rows while it has no contact in the window."""
-
-_BUILD_LOCK = threading.Lock()
-"""Held while a hand's synthesizer is looked up or built: casadi builds its expressions with
-the GIL held but is not safe to build two graphs from two threads, so builds never overlap."""
-
-
-class _SerialBuildCache(SynthesizerCache):
-    """A hand's synthesizer cache whose look-ups and builds hold `_BUILD_LOCK` (the hands'
-    frames run on two threads, `MultiPlanner`)."""
-
-    def get(self, *args, **kwargs):  # type: ignore[no-untyped-def]
-        with _BUILD_LOCK:
-            return super().get(*args, **kwargs)
-
 
 def role_of(contact_id: str) -> str:
     """The role of the hand a contact id of the shared force plan belongs to."""
@@ -204,11 +189,26 @@ class MultiPlanner:
         parallel_hands: synthesise the hands of a frame on threads of their own (the
             solvers' generated C runs without the GIL, so two hands' SQPs overlap on two
             cores); the plan is the same either way (the hands share nothing in step 2).
+        caches: role -> the synthesizers to reuse for that hand (as `loop.Planner`'s
+            `cache`: repeated plans of the same hands skip building and loading each
+            structure's solver; a plan never depends on an earlier one, the warm starts are
+            reset). One cache per role: two hands never share one (their warm starts would
+            mix). Roles left out get a new cache.
     """
 
     def __init__(self, task: Task, hands: dict[str, Hand] | None = None,
-                 options: PlanOptions | None = None, parallel_hands: bool = False):
+                 options: PlanOptions | None = None, parallel_hands: bool = False,
+                 caches: dict[str, SynthesizerCache] | None = None):
         hands = dict(hands or {})
+        caches = dict(caches or {})
+        roles = [setup.role for setup in task.hands]
+        unknown = sorted(set(caches) - set(roles))
+        if unknown:
+            raise PlanningError(f"caches: no hand of role(s) {unknown}; the task's roles are "
+                                f"{roles}")
+        if len({id(c) for c in caches.values()}) < len(caches):
+            raise PlanningError("caches: expected one SynthesizerCache per role, found one "
+                                "cache given for several roles (their warm starts would mix)")
         self.task = task
         self.options = options or PlanOptions()
         self.parallel_hands = parallel_hands
@@ -226,7 +226,8 @@ class MultiPlanner:
             wrist = WristTrack(view, self.n_frames)
             self.runs.append(HandRun(setup.role, hand, view, wrist,
                                      ContactBook(view, hand, self.states[name], wrist),
-                                     _SerialBuildCache()))
+                                     caches[setup.role] if setup.role in caches
+                                     else SynthesizerCache()))
         grips = [task.planner.grip_force_limit_N
                  if task.planner.grip_force_limit_N is not None
                  else float(r.hand.servo_map.grip_force_limit_N) for r in self.runs]

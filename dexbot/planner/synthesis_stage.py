@@ -4,6 +4,7 @@ retry, Ipopt)."""
 
 from __future__ import annotations
 
+import threading
 from typing import Any
 
 import numpy as np
@@ -28,6 +29,11 @@ from dexbot.planner.synthesis import (
 )
 
 Vec = NDArray[np.float64]
+
+BUILD_LOCK = threading.Lock()
+"""Held while a synthesizer is looked up or built: casadi builds its expressions with the GIL
+held but is not safe to build two graphs from two threads (the hands of
+`MultiPlanner(parallel_hands=True)` run on threads), so builds never overlap."""
 
 CONVEXIFIED_SUFFIX = "+convexified"
 """Appended to the solver name of a frame solved by the SQP's convexified retry."""
@@ -63,9 +69,10 @@ class SynthesisStage:
         if syn is not None:
             return syn, 0.0
         book, wrist = self.book, self.book.wrist
-        n_cached = len(self.cache)
-        syn = self.cache.get([book.hand], 1, slots, options,
-                             (wrist.base_mode,) if wrist.moving else None)
+        with BUILD_LOCK:
+            n_cached = len(self.cache)
+            syn = self.cache.get([book.hand], 1, slots, options,
+                                 (wrist.base_mode,) if wrist.moving else None)
         self._synthesizers[memo] = syn
         return syn, syn.build_time_s if len(self.cache) > n_cached else 0.0
 
