@@ -143,3 +143,50 @@ def test_several_hands_reuse_their_caches_for_the_same_plan():
         MultiPlanner(task, hands, options, caches={role: one for role in caches})
     with pytest.raises(PlanningError, match="no hand of role"):
         MultiPlanner(task, hands, options, caches={"third": one})
+
+
+def _force_used_numpy(book, c, ci, p_new, k):
+    """The numpy form `contact_update.force_used` replaced (main before issue 14's sixth
+    round), the reference."""
+    from dexbot.planner.friction import tangent_frame
+
+    R = book.states.rotation[k]
+    patch = book.geometry[c.id].object_patch
+    n0, a0, b0 = tangent_frame(-(R @ patch.normal_np(ci.p_prev)), ci.tangent)
+    fhat = np.array([n0 @ ci.force, a0 @ ci.force, b0 @ ci.force])
+    n1, a1, b1 = tangent_frame(-(R @ patch.normal_np(p_new)), ci.tangent)
+    return n1 * fhat[0] + a1 * fhat[1] + b1 * fhat[2]
+
+
+def test_force_used_is_the_planned_force_rotated_with_the_normal():
+    """On every contact and frame of a short bottle twist (cylinder sides: the normal moves
+    with p) and at random solved points: equal to the numpy form to 1e-15 relative, the
+    force's magnitude kept, and its normal component on the new push the old one's."""
+    from dexbot.planner import multi
+    from dexbot.planner.contact_update import force_used
+    from dexbot.planner.plan_types import PlanOptions
+
+    seen = []
+    orig = multi.force_used
+
+    def spy(book, c, ci, p_new, k):
+        seen.append((book, c, ci, np.array(p_new), k))
+        return orig(book, c, ci, p_new, k)
+
+    multi.force_used = spy
+    try:
+        multi.MultiPlanner(load_task("bottle_twist"), options=PlanOptions(max_frames=4)).run()
+    finally:
+        multi.force_used = orig
+    assert len(seen) >= 12
+    rng = np.random.default_rng(5)
+    for book, c, ci, p_new, k in seen:
+        for p in (p_new, p_new + rng.normal(scale=3e-3, size=3), np.array(ci.p_prev)):
+            got, ref = force_used(book, c, ci, p, k), _force_used_numpy(book, c, ci, p, k)
+            scale = max(float(np.linalg.norm(ref)), 1e-300)
+            assert np.max(np.abs(got - ref)) <= 1e-15 * scale + 1e-300
+            assert np.linalg.norm(got) == pytest.approx(np.linalg.norm(ci.force), rel=1e-12)
+            R = book.states.rotation[k]
+            push_old = -(R @ book.object_normal(c.id, ci.p_prev))
+            push_new = -(R @ book.object_normal(c.id, p))
+            assert got @ push_new == pytest.approx(ci.force @ push_old, rel=1e-12, abs=1e-12)

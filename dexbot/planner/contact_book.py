@@ -70,6 +70,7 @@ class ContactBook:
         self._deformation: dict[int, float] = {}
         self._normals: dict[str, list[tuple[bytes, Vec]]] = {}
         self._index: dict[str, int] = {}
+        self._rotation_rows: dict[int, list[list[float]]] = {}
 
     def object_normal(self, contact_id: str, p: Vec) -> Vec:
         """The outward unit normal of a contact's object patch at p (object frame; its
@@ -87,6 +88,15 @@ class ContactBook:
         if len(memo) > 2:
             del memo[0]
         return n
+
+    def rotation_rows(self, k: int) -> list[list[float]]:
+        """The object's rotation at frame k as nested Python floats (row-major; for the loop's
+        arithmetic on single 3-vectors), made once per frame."""
+        rows = self._rotation_rows.get(k)
+        if rows is None:
+            rows = np.asarray(self.states.rotation[k], dtype=np.float64).tolist()
+            self._rotation_rows[k] = rows
+        return rows
 
     def number(self, contact_id: str) -> int:
         """A contact's position in `ids` (the plan file's contact number)."""

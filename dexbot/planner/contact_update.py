@@ -5,6 +5,7 @@ synthesis applied, and its row in the frame's record."""
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -90,7 +91,7 @@ def updated_contact(book: ContactBook, c: Contact, res: FrameResult, i: int, k: 
     normal = book.object_normal(c.id, p)
     tangent = np.asarray(c.tangent, float)
     tangent = tangent - (tangent @ normal) * normal
-    nt = np.linalg.norm(tangent)
+    nt = math.sqrt(float(tangent @ tangent))  # np.linalg.norm's own sum, without its overhead
     tangent = tangent / nt if nt > 1e-9 else c.tangent
     state, slip = ContactState.STATIC, None
     if k >= geo.established_frame and ci.slip is SlipMode.SLIDE:
@@ -109,14 +110,35 @@ def updated_contact(book: ContactBook, c: Contact, res: FrameResult, i: int, k: 
 
 
 def force_used(book: ContactBook, c: Contact, ci: ContactInput, p_new: Vec, k: int) -> Vec:
-    """B_i(p_i^k) λ_i: the planned force rotated with the normal at the solved p (Eq. 5)."""
-    R = book.states.rotation[k]
-    push_old = -(R @ book.object_normal(c.id, ci.p_prev))
-    n0, a0, b0 = tangent_frame(push_old, ci.tangent)
-    fhat = np.array([n0 @ ci.force, a0 @ ci.force, b0 @ ci.force])
-    push = -(R @ book.object_normal(c.id, p_new))
-    n1, a1, b1 = tangent_frame(push, ci.tangent)
-    return np.asarray(n1 * fhat[0] + a1 * fhat[1] + b1 * fhat[2])
+    """B_i(p_i^k) λ_i: the planned force rotated with the normal at the solved p (Eq. 5): its
+    components (push, t1, t2) in `tangent_frame` of the push at the last p, applied to the
+    frame of the push at the solved p (both world, the friction reference `ci.tangent`).
+
+    On Python floats (what the frame's record keeps; numpy's per-call overhead on 3-vectors
+    was most of its cost): equal to the numpy form to rounding (~1e-16 relative; BLAS sums the
+    rotation's products in another order)."""
+    R = book.rotation_rows(k)
+    n_old = book.object_normal(c.id, ci.p_prev)
+    n_new = book.object_normal(c.id, p_new)
+    ref = ci.tangent.tolist()
+    old = _push_frame(R, n_old.tolist(), ref)
+    new = old if n_new.tobytes() == n_old.tobytes() else _push_frame(R, n_new.tolist(), ref)
+    fx, fy, fz = ci.force.tolist()
+    f0, f1, f2 = (v[0] * fx + v[1] * fy + v[2] * fz for v in old)
+    a, b, e = new
+    return np.array([a[0] * f0 + b[0] * f1 + e[0] * f2, a[1] * f0 + b[1] * f1 + e[1] * f2,
+                     a[2] * f0 + b[2] * f1 + e[2] * f2])
+
+
+def _push_frame(R: list[list[float]], normal: list[float], ref: list[float]
+                ) -> tuple[tuple[float, float, float], ...]:
+    """`friction.tangent_frame(−R·normal, ref)` on Python floats: (n, t1, t2)."""
+    n0, n1, n2 = normal
+    px = -(R[0][0] * n0 + R[0][1] * n1 + R[0][2] * n2)
+    py = -(R[1][0] * n0 + R[1][1] * n1 + R[1][2] * n2)
+    pz = -(R[2][0] * n0 + R[2][1] * n1 + R[2][2] * n2)
+    n, t1, t2 = tangent_frame(np.array((px, py, pz)), np.array(ref))
+    return tuple(n.tolist()), tuple(t1.tolist()), tuple(t2.tolist())
 
 
 def contact_row(book: ContactBook, c: Contact, k: int, lam: Vec, force: Vec, state: str
