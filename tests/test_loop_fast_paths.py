@@ -4,6 +4,8 @@ against MuJoCo's signed distance of every pair (no sphere test at all)."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import mujoco
 import numpy as np
 import pytest
@@ -95,8 +97,6 @@ def test_the_book_memoises_each_contacts_normal_without_changing_it():
 
 
 def test_contact_updated_is_dataclasses_replace():
-    import dataclasses
-
     from dexbot.planner.contacts import Contact, ContactState
 
     c = Contact("a", "link", np.zeros(3), np.ones(3), np.array([0.0, 0.0, 1.0]),
@@ -190,3 +190,61 @@ def test_force_used_is_the_planned_force_rotated_with_the_normal():
             push_old = -(R @ book.object_normal(c.id, ci.p_prev))
             push_new = -(R @ book.object_normal(c.id, p))
             assert got @ push_new == pytest.approx(ci.force @ push_old, rel=1e-12, abs=1e-12)
+
+
+def _split_plain(runs, plan):
+    """The plain form `MultiPlanner._split` replaced: fancy indices and dataclasses.replace."""
+    from dexbot.planner.multi import role_of
+
+    out = {}
+    for r in runs:
+        idx = [i for i, c in enumerate(plan.contacts) if role_of(c.id) == r.role]
+        d = plan.diagnostics
+        out[r.role] = dataclasses.replace(
+            plan, contacts=tuple(plan.contacts[i] for i in idx),
+            added=tuple(c for c in plan.added if role_of(c.id) == r.role),
+            lambdas=plan.lambdas[idx], bases_world=plan.bases_world[idx],
+            forces_world=plan.forces_world[idx],
+            diagnostics=dataclasses.replace(d, normal_force_N=d.normal_force_N[idx],
+                                            friction_ratio=d.friction_ratio[idx]))
+    return out
+
+
+def _same(a, b) -> bool:
+    if dataclasses.is_dataclass(a) and not isinstance(a, type):
+        return type(a) is type(b) and all(_same(getattr(a, f.name), getattr(b, f.name))
+                                          for f in dataclasses.fields(a))
+    if isinstance(a, np.ndarray):
+        return a.shape == b.shape and a.dtype == b.dtype and np.array_equal(a, b, equal_nan=True)
+    if isinstance(a, tuple):
+        return len(a) == len(b) and all(x is y or _same(x, y) for x, y in zip(a, b, strict=True))
+    return a == b
+
+
+def test_split_gives_each_hand_its_part_of_the_force_plan():
+    """`MultiPlanner._split` against the plain form, on the first force plan of the two-hand
+    carry with its hands' contacts in plan order and interleaved (as after §4.3 appends an
+    added contact), twice each (the rows' memo)."""
+    from dexbot.planner.multi import MultiPlanner
+    from dexbot.planner.plan_types import PlanOptions
+
+    task = load_task("carry_box_two_hands")
+    mp = MultiPlanner(task, options=PlanOptions(max_frames=2))
+    mp.run()
+    forces = mp._force_stage()
+    plan = forces.plan_once(0, [c for r in mp.runs for c in r.contacts], None)
+    m = len(plan.contacts)
+    order = [i for j in range(m // 2) for i in (j, m - 1 - j)] + ([m // 2] if m % 2 else [])
+    d = plan.diagnostics
+    mixed = dataclasses.replace(
+        plan, contacts=tuple(plan.contacts[i] for i in order), added=plan.contacts[-1:],
+        lambdas=plan.lambdas[order], bases_world=plan.bases_world[order],
+        forces_world=plan.forces_world[order],
+        diagnostics=dataclasses.replace(d, normal_force_N=d.normal_force_N[order],
+                                        friction_ratio=d.friction_ratio[order]))
+    for p in (plan, mixed, plan, mixed):
+        got, ref = mp._split(p), _split_plain(mp.runs, p)
+        assert list(got) == list(ref) == [r.role for r in mp.runs]
+        for role in ref:
+            assert _same(got[role], ref[role])
+            assert len(got[role].contacts) >= 2

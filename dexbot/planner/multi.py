@@ -16,11 +16,13 @@ A task of one hand is planned by `loop.Planner`, unchanged.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor, wait
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -53,6 +55,15 @@ SEPARATOR = "/"
 
 UNBOUNDED_NM = 1e9
 """The bounds [N·m] of a hand's torque-cap rows while it has no contact in the window."""
+
+def _replaced(record: Any, **changes: Any) -> Any:
+    """`dataclasses.replace` of a frozen dataclass without `__post_init__` (none to run),
+    by copying its fields: 4 µs less a call."""
+    new = copy.copy(record)
+    for name, value in changes.items():
+        object.__setattr__(new, name, value)
+    return new
+
 
 def role_of(contact_id: str) -> str:
     """The role of the hand a contact id of the shared force plan belongs to."""
@@ -232,6 +243,7 @@ class MultiPlanner:
                  if task.planner.grip_force_limit_N is not None
                  else float(r.hand.servo_map.grip_force_limit_N) for r in self.runs]
         self.grip_force_limit_N = float(min(grips))
+        self._split_rows: dict[tuple[str, ...], dict[str, slice | NDArray[np.intp]]] = {}
         self.force_task = dataclasses.replace(
             self.runs[0].task, planner=dataclasses.replace(
                 task.planner, grip_force_limit_N=self.grip_force_limit_N))
@@ -313,18 +325,33 @@ class MultiPlanner:
         return sum(f.result() for f in futures)  # re-raises a hand's error
 
     def _split(self, plan: ForcePlan) -> dict[str, ForcePlan]:
-        """Each hand's part of a force plan (its contacts, in plan order)."""
+        """Each hand's part of a force plan (its contacts, in plan order). The hands' rows are
+        found once per set of contact ids (a slice where they are consecutive: views, no
+        copies), and the parts are made without `dataclasses.replace`'s `__init__` (the two
+        frozen records have no checks of their own)."""
+        ids = tuple(c.id for c in plan.contacts)
+        rows = self._split_rows.get(ids)
+        if rows is None:
+            rows = {}
+            for r in self.runs:
+                idx = [i for i, cid in enumerate(ids) if role_of(cid) == r.role]
+                consecutive = bool(idx) and idx == list(range(idx[0], idx[-1] + 1))
+                rows[r.role] = (slice(idx[0], idx[-1] + 1) if consecutive
+                                else np.array(idx, dtype=np.intp))
+            self._split_rows[ids] = rows
         out = {}
+        d = plan.diagnostics
         for r in self.runs:
-            idx = [i for i, c in enumerate(plan.contacts) if role_of(c.id) == r.role]
-            d = plan.diagnostics
-            out[r.role] = dataclasses.replace(
-                plan, contacts=tuple(plan.contacts[i] for i in idx),
+            at = rows[r.role]
+            contacts = plan.contacts[at] if isinstance(at, slice) else tuple(
+                plan.contacts[i] for i in at)
+            out[r.role] = _replaced(
+                plan, contacts=contacts,
                 added=tuple(c for c in plan.added if role_of(c.id) == r.role),
-                lambdas=plan.lambdas[idx], bases_world=plan.bases_world[idx],
-                forces_world=plan.forces_world[idx],
-                diagnostics=dataclasses.replace(d, normal_force_N=d.normal_force_N[idx],
-                                                friction_ratio=d.friction_ratio[idx]))
+                lambdas=plan.lambdas[at], bases_world=plan.bases_world[at],
+                forces_world=plan.forces_world[at],
+                diagnostics=_replaced(d, normal_force_N=d.normal_force_N[at],
+                                      friction_ratio=d.friction_ratio[at]))
         return out
 
     def _run(self, progress: Callable[[int, int], None] | None) -> MultiPlanResult:
