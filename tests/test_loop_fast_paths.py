@@ -248,3 +248,49 @@ def test_split_gives_each_hand_its_part_of_the_force_plan():
         for role in ref:
             assert _same(got[role], ref[role])
             assert len(got[role].contacts) >= 2
+
+
+@pytest.mark.parametrize("name", ["carry_box_wrist", "lift_box_wrist", "turn_box_wrist"])
+def test_wrist_inputs_made_once_are_the_tasks_numbers(name):
+    """`WristTrack.input`/`motion` with the numbers made once per plan: a prescribed base's
+    twist and rate are the task's base states at the frame, a planned base's bounds its
+    start plus the task's range, every field not set by the mode BaseInput's default; the
+    shared arrays are read-only."""
+    from dexbot.planner.synthesis import BaseInput
+    from dexbot.planner.wrist import WristTrack
+
+    task = load_task(name)
+    track = WristTrack(task, 12)
+    s = task.base_states(range(12))
+    w = task.hand.wrist
+    default = BaseInput()
+    for k in (2, 7, 11):
+        b = track.input(k)
+        assert b is not None
+        if track.mode == "prescribed":
+            assert np.array_equal(b.twist, np.r_[s.velocity_m_s[k], s.angular_velocity_rad_s[k]])
+            assert np.array_equal(b.rate, np.r_[s.acceleration_m_s2[k],
+                                                s.angular_acceleration_rad_s2[k]])
+            twist, rate = track.motion(k)
+            assert np.array_equal(twist, b.twist) and np.array_equal(rate, b.rate)
+            assert not twist.flags.writeable
+            same = [f.name for f in dataclasses.fields(BaseInput)
+                    if f.name not in ("twist", "rate")]
+        else:
+            p0 = s.position_m[0]
+            assert np.array_equal(b.lower, p0 + np.asarray(w.position_lower_m, float))
+            assert np.array_equal(b.upper, p0 + np.asarray(w.position_upper_m, float))
+            assert b.max_speed_m_s == w.max_speed_m_s and b.weight == w.weight
+            assert np.array_equal(b.prev, track.pose(k - 1)[:3, 3])
+            assert np.array_equal(b.prev2, track.pose(k - 2)[:3, 3])
+            assert b.prev.flags.writeable and not b.lower.flags.writeable
+            same = ["twist", "rate"]
+            if track.base_mode == "planned_pose":
+                assert np.array_equal(b.orientation_lower, w.orientation_lower_rad)
+                assert b.orientation_weight == w.orientation_weight
+            else:
+                same += ["rot_prev", "delta_prev", "phi_prev", "phi_map", "orientation_lower",
+                         "orientation_upper", "orientation_weight"]
+        for f in same:
+            a, d = getattr(b, f), getattr(default, f)
+            assert np.array_equal(a, d) if isinstance(d, np.ndarray) else a == d, f

@@ -30,8 +30,10 @@ BOUNDARY_RATIO = 1.0 - 1e-6
 def contact_input(book: ContactBook, c: Contact, i: int, plan: ForcePlan, k: int, q_prev: Vec,
                   allow_slide: bool, x_h: dict[str, Vec]) -> tuple[ContactInput, bool]:
     """The synthesis input of contact i at frame k, and whether it may slide (it slides
-    only with `allow_slide`); `x_h`: contact id -> the world position of h at the last frame
-    (computed from q_prev where missing)."""
+    only with `allow_slide`; without it, whether it may is not worked out and False is
+    returned: the loop asks only when a frame failed with every contact sticking); `x_h`:
+    contact id -> the world position of h at the last frame (computed from q_prev where
+    missing)."""
     geo = book.geometry[c.id]
     R_prev = book.states.rotation[k - 1]
     R_now = book.states.rotation[k]
@@ -43,6 +45,8 @@ def contact_input(book: ContactBook, c: Contact, i: int, plan: ForcePlan, k: int
     may_slide = False
     if k < geo.established_frame or (k == geo.established_frame and k > geo.added_frame):
         mode = SlipMode.FREE
+    elif not allow_slide:
+        pass  # sticks, whether or not it may slide
     elif c.state is ContactState.SLIDING and c.slip_direction is not None:
         may_slide = True
         slide_ref = -(R_prev @ np.asarray(c.slip_direction, float))

@@ -10,6 +10,9 @@ planner's torque rows and §4.3's candidate points use at the start of frame k).
 
 from __future__ import annotations
 
+import copy
+import dataclasses
+
 import numpy as np
 from numpy.typing import NDArray
 
@@ -18,6 +21,13 @@ from dexbot.planner.synthesis.rotation import left_jacobian_inverse, rotations_o
 from dexbot.task.model import Task
 
 Vec = NDArray[np.float64]
+
+
+def _frozen(a: Vec) -> Vec:
+    """`a` made read-only (shared by the frames' inputs)."""
+    a = np.array(a, dtype=np.float64)
+    a.flags.writeable = False
+    return a
 
 
 class WristTrack:
@@ -50,6 +60,32 @@ class WristTrack:
         self.poses = poses
         self._p0 = self.states.position_m[0].copy()
         self._R0 = self.states.rotation[0].copy()
+        s = self.states
+        # Frame by frame the same numbers, made once (read-only: the frames' inputs share
+        # them): the prescribed twists and rates, and a planned base's fixed bounds.
+        self._twist = _frozen(np.concatenate([s.velocity_m_s, s.angular_velocity_rad_s], 1))
+        self._rate = _frozen(np.concatenate([s.acceleration_m_s2,
+                                             s.angular_acceleration_rad_s2], 1))
+        self._template = BaseInput()
+        for f in dataclasses.fields(BaseInput):
+            value = getattr(self._template, f.name)
+            if isinstance(value, np.ndarray):
+                setattr(self._template, f.name, _frozen(value))
+        if self.mode == "planned":
+            w = wrist
+            assert w is not None
+            t = self._template
+            t.lower = _frozen(self._p0 + np.asarray(w.position_lower_m, float))
+            t.upper = _frozen(self._p0 + np.asarray(w.position_upper_m, float))
+            t.max_speed_m_s = float(w.max_speed_m_s)
+            t.max_acceleration_m_s2 = float(w.max_acceleration_m_s2)
+            t.weight = float(w.weight)
+            if self.base_mode == "planned_pose":
+                t.orientation_lower = _frozen(np.asarray(w.orientation_lower_rad, float))
+                t.orientation_upper = _frozen(np.asarray(w.orientation_upper_rad, float))
+                t.max_angular_speed_rad_s = float(w.max_angular_speed_rad_s)
+                t.max_angular_acceleration_rad_s2 = float(w.max_angular_acceleration_rad_s2)
+                t.orientation_weight = float(w.orientation_weight)
 
     @property
     def moving(self) -> bool:
@@ -63,21 +99,12 @@ class WristTrack:
         """Frame k's base numbers for the synthesis (None for a fixed base)."""
         if self.mode == "fixed":
             return None
-        assert self.states is not None
+        b = copy.copy(self._template)
         if self.mode == "prescribed":
-            s = self.states
-            return BaseInput(
-                twist=np.concatenate([s.velocity_m_s[k], s.angular_velocity_rad_s[k]]),
-                rate=np.concatenate([s.acceleration_m_s2[k], s.angular_acceleration_rad_s2[k]]))
-        wrist = self.task.hand.wrist
-        assert wrist is not None
-        b = BaseInput(
-            prev=self.pose(k - 1)[:3, 3].copy(), prev2=self.pose(k - 2)[:3, 3].copy(),
-            lower=self._p0 + np.asarray(wrist.position_lower_m, float),
-            upper=self._p0 + np.asarray(wrist.position_upper_m, float),
-            max_speed_m_s=float(wrist.max_speed_m_s),
-            max_acceleration_m_s2=float(wrist.max_acceleration_m_s2),
-            weight=float(wrist.weight))
+            b.twist, b.rate = self._twist[k], self._rate[k]
+            return b
+        b.prev = self.pose(k - 1)[:3, 3].copy()
+        b.prev2 = self.pose(k - 2)[:3, 3].copy()
         if self.base_mode != "planned_pose":
             return b
         R1, R2 = self.pose(k - 1)[:3, :3], self.pose(k - 2)[:3, :3]
@@ -86,11 +113,6 @@ class WristTrack:
         b.delta_prev = delta1
         b.phi_prev = phi1
         b.phi_map = left_jacobian_inverse(phi1) @ self._R0.T
-        b.orientation_lower = np.asarray(wrist.orientation_lower_rad, float)
-        b.orientation_upper = np.asarray(wrist.orientation_upper_rad, float)
-        b.max_angular_speed_rad_s = float(wrist.max_angular_speed_rad_s)
-        b.max_angular_acceleration_rad_s2 = float(wrist.max_angular_acceleration_rad_s2)
-        b.orientation_weight = float(wrist.orientation_weight)
         return b
 
     def motion(self, k: int) -> tuple[Vec, Vec]:
@@ -101,9 +123,7 @@ class WristTrack:
         if self.mode == "fixed":
             return np.zeros(6), np.zeros(6)
         if self.mode == "prescribed":
-            b = self.input(k)
-            assert b is not None
-            return b.twist, b.rate
+            return self._twist[k], self._rate[k]
         dt = float(self.task.dt_s)
         H, H1, H2 = (self.pose(k - i) for i in range(3))
         p, p1, p2 = H[:3, 3], H1[:3, 3], H2[:3, 3]
