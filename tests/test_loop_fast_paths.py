@@ -70,6 +70,49 @@ def test_staged_spheres_find_every_near_pair_and_the_deepest_penetration(two_han
     assert hits >= 10 and misses >= 10  # both cases exercised
 
 
+def _truth(check: HandCollisions) -> np.ndarray:
+    """MuJoCo's signed distance of every pair of geoms of two hands at the poses last set."""
+    m, d = check.model, check.data
+    fromto = np.zeros(6)
+    return np.array([mujoco.mj_geomDistance(m, d, int(ga), int(gb), 1.0, fromto)
+                     for ga, gb in check._pairs])
+
+
+def test_skipped_checks_never_miss_a_penetration(two_hands):
+    """Hands walking into each other and apart in small random steps (base and joints), with
+    the clearance bound skipping checks: every frame's result is the full check's (MuJoCo's
+    distance of every pair), penetrations found, and checks skipped on the way."""
+    check = HandCollisions({"right": Hand.load("leap_hand"), "left": Hand.load("leap_hand")})
+    m = check.model
+    rng = np.random.default_rng(11)
+    bases, q = _random_poses(check, rng, 0.0)
+    far = np.eye(4)
+    far[:3, 3] = (0.0, 0.3, 0.0)
+    bases["left"] = far
+    lo = {r: m.jnt_range[[int(np.flatnonzero(m.jnt_qposadr == a)[0]) for a in check._qpos[r]]]
+          for r in check.roles}
+    hits = 0
+    for step in range(400):
+        phase = (step // 100) % 2  # in, out, in, out
+        H = bases["left"].copy()
+        H[1, 3] += (-1 if phase == 0 else 1) * rng.uniform(0.0, 0.004)
+        H[:3, 3] += rng.normal(scale=5e-4, size=3)
+        H[:3, :3] = Rotation.from_rotvec(rng.normal(scale=0.01, size=3)).as_matrix() @ H[:3, :3]
+        bases["left"] = H
+        for r in check.roles:
+            q[r] = np.clip(q[r] + rng.normal(scale=0.01, size=q[r].shape), lo[r][:, 0],
+                           lo[r][:, 1])
+        hit = check.deepest(step, bases, q)
+        dist = _truth(check)
+        if dist.min() < 0.0:
+            hits += 1
+            assert hit is not None and hit.depth_m == pytest.approx(-dist.min(), abs=1e-12)
+        else:
+            assert hit is None
+    assert hits >= 20
+    assert check.skipped >= 50 and check.checked >= 50
+
+
 def test_the_book_memoises_each_contacts_normal_without_changing_it():
     """`ContactBook.object_normal` against the patch's own `normal_np` on a moving point of
     the bottle's cylinder side and of a box face: equal to the bit, read-only, and a third

@@ -13,7 +13,12 @@ centres, radius the largest distance to it plus the geom's bounding radius); onl
 own sphere reaches into the other hand's sphere can be in a near pair (if |x_a − x_b| < r_a +
 r_b then |x_b − c_A| ≤ |x_b − x_a| + |x_a − c_A| < r_b + R_A), and only the pairs of those
 geoms are tested geom against geom (two hands 16 cm apart: 1849 pairs, about 95 µs a frame for
-the test of every pair; one sphere test now).
+the test of every pair; one sphere test now). A full check leaves a lower bound on the distance
+between the hands (the sphere gaps, and MuJoCo's distance of the near pairs); the next frames
+skip the check while the hands' geoms have moved, since then, less than that bound (bounded per
+geom by its centre's displacement and its rotation times its bounding radius), so a skipped
+frame cannot hide a penetration (bottle_twist: 3 full checks in 46 frames, about 35 µs a frame
+in all; carry_box_two_hands, 2.4 mm between its hands' nearest geoms: 28, about 100 µs).
 """
 
 from __future__ import annotations
@@ -32,6 +37,14 @@ Vec = NDArray[np.float64]
 MODES = ("refuse", "warn", "off")
 """What the planner does when two hands interpenetrate: raise a PlanningError, record a
 warning per frame in the result's statistics, or not check."""
+
+
+DISTANCE_MAX_M = 0.05
+"""How far MuJoCo's distance of a near pair is computed [m] (beyond it, this value: still a lower
+bound for the clearance that lets later frames skip the check)."""
+
+SKIP_MARGIN_M = 1e-9
+"""A check is skipped only while the clearance left exceeds this [m] (rounding)."""
 
 
 @dataclass(frozen=True)
@@ -82,6 +95,15 @@ class HandCollisions:
         self._geoms = {role: np.array(g, dtype=np.int64) for role, g in geoms.items()}
         self._rbound = {role: m.geom_rbound[g].copy() for role, g in self._geoms.items()}
         self._role_pairs = list(itertools.combinations(self.roles, 2))
+        self._role_of = {int(g): role for role, gs in self._geoms.items() for g in gs}
+        self._all = np.concatenate([self._geoms[r] for r in self.roles]).astype(np.int64)
+        self._rbound_all = m.geom_rbound[self._all].copy()
+        starts = np.cumsum([0] + [len(self._geoms[r]) for r in self.roles])
+        self._slices = {r: slice(int(starts[i]), int(starts[i + 1]))
+                        for i, r in enumerate(self.roles)}
+        self._reference: tuple[Vec, Vec, dict[tuple[str, str], float]] | None = None
+        self.checked = 0  # full checks made
+        self.skipped = 0  # checks skipped by the motion bound
         self._pairs = np.array([(a, b) for ra, rb in self._role_pairs
                                 for a in geoms[ra] for b in geoms[rb]],
                                dtype=np.int64).reshape(-1, 2)
@@ -90,6 +112,12 @@ class HandCollisions:
         """(n, 2) the pairs of geoms of two hands whose bounding spheres overlap at the poses
         last set (`deepest`): the same pairs as the test of every pair in `_pairs`, through
         each hand's enclosing sphere first (module docstring)."""
+        return self._broad_phase()[0]
+
+    def _broad_phase(self) -> tuple[NDArray[np.int64], dict[tuple[str, str], float]]:
+        """The near pairs (`near_pairs`) and, per pair of roles, a lower bound [m] on the
+        distance between any geom of one hand and any of the other outside the near pairs
+        (bounding spheres: a geom lies within its own, a hand's geoms within the hand's)."""
         m, d = self.model, self.data
         xpos = d.geom_xpos
         spheres = {}
@@ -101,31 +129,57 @@ class HandCollisions:
             spheres[role] = (x, c, float(np.max(np.linalg.norm(x - c, axis=1)
                                                 + self._rbound[role])))
         out = []
+        clear: dict[tuple[str, str], float] = {}
         for ra, rb in self._role_pairs:
             if ra not in spheres or rb not in spheres:
+                clear[ra, rb] = np.inf
                 continue
             xa, ca, Ra = spheres[ra]
             xb, cb, Rb = spheres[rb]
-            if float(np.linalg.norm(ca - cb)) >= Ra + Rb:
-                continue  # no geom of one can reach into the other's sphere
-            ia = np.flatnonzero(np.linalg.norm(xa - cb, axis=1) < self._rbound[ra] + Rb)
-            ib = np.flatnonzero(np.linalg.norm(xb - ca, axis=1) < self._rbound[rb] + Ra)
-            if not len(ia) or not len(ib):
+            gap = float(np.linalg.norm(ca - cb)) - Ra - Rb
+            if gap >= 0.0:
+                clear[ra, rb] = gap  # no geom of one can reach into the other's sphere
                 continue
-            a = np.repeat(self._geoms[ra][ia], len(ib))
-            b = np.tile(self._geoms[rb][ib], len(ia))
-            near = (np.linalg.norm(xpos[a] - xpos[b], axis=1)
-                    < m.geom_rbound[a] + m.geom_rbound[b])
-            out.append(np.stack([a[near], b[near]], axis=1))
-        if not out:
-            return np.zeros((0, 2), dtype=np.int64)
-        return np.concatenate(out)
+            ga = np.linalg.norm(xa - cb, axis=1) - self._rbound[ra] - Rb
+            gb = np.linalg.norm(xb - ca, axis=1) - self._rbound[rb] - Ra
+            ia, ib = np.flatnonzero(ga < 0.0), np.flatnonzero(gb < 0.0)
+            bound = min(float(ga[ga >= 0.0].min(initial=np.inf)),
+                        float(gb[gb >= 0.0].min(initial=np.inf)))
+            if len(ia) and len(ib):
+                a = np.repeat(self._geoms[ra][ia], len(ib))
+                b = np.tile(self._geoms[rb][ib], len(ia))
+                pair_gap = (np.linalg.norm(xpos[a] - xpos[b], axis=1)
+                            - m.geom_rbound[a] - m.geom_rbound[b])
+                near = pair_gap < 0.0
+                bound = min(bound, float(pair_gap[~near].min(initial=np.inf)))
+                out.append(np.stack([a[near], b[near]], axis=1))
+            clear[ra, rb] = bound
+        pairs = np.concatenate(out) if out else np.zeros((0, 2), dtype=np.int64)
+        return pairs, clear
+
+    def _moved(self) -> dict[str, float]:
+        """Per hand, the most any point of one of its geoms has moved since the reference
+        poses (the last full check) [m]: |Δx_g| + r_g·‖ΔR_g‖_F (a point x_g + R_g v with
+        |v| ≤ r_g moves by Δx_g + ΔR_g v)."""
+        assert self._reference is not None
+        x0, R0, _ = self._reference
+        d = self.data
+        g = self._all
+        delta = (np.linalg.norm(d.geom_xpos[g] - x0, axis=1)
+                 + self._rbound_all * np.linalg.norm(d.geom_xmat[g] - R0, axis=1))
+        return {role: float(delta[sl].max(initial=0.0)) for role, sl in self._slices.items()}
 
     def deepest(self, frame: int, bases: dict[str, Vec], q: dict[str, Vec]
                 ) -> Collision | None:
         """The deepest penetration between two hands with each hand's base at `bases[role]`
         (4×4, world) and its joints at `q[role]` [rad]; None when no pair of geoms of two
-        hands interpenetrates."""
+        hands interpenetrates.
+
+        A full check (broad phase, then MuJoCo's distance of each near pair) leaves a
+        clearance per pair of hands, a lower bound on the distance between their geoms; while
+        the hands' geoms have moved less since then than that clearance (`_moved`, bounded by
+        the geoms' bounding spheres), no pair can have come into contact and the check is
+        skipped (two hands 16 cm apart: every frame after the first)."""
         m, d = self.model, self.data
         for role in self.roles:
             H = np.asarray(bases[role], dtype=float)
@@ -136,12 +190,26 @@ class HandCollisions:
         mujoco.mj_kinematics(m, d)
         if not len(self._pairs):
             return None
+        if self._reference is not None:
+            moved = self._moved()
+            clear = self._reference[2]
+            if all(clear[ra, rb] - moved[ra] - moved[rb] > SKIP_MARGIN_M
+                   for ra, rb in self._role_pairs):
+                self.skipped += 1
+                return None
+        self.checked += 1
+        pairs, clear = self._broad_phase()
         worst: tuple[float, int, int] | None = None
         fromto = np.zeros(6)
-        for ga, gb in self.near_pairs():
-            dist = mujoco.mj_geomDistance(m, d, int(ga), int(gb), 0.0, fromto)
+        role_of = self._role_of
+        for ga, gb in pairs:
+            dist = mujoco.mj_geomDistance(m, d, int(ga), int(gb), DISTANCE_MAX_M, fromto)
+            key = (role_of[int(ga)], role_of[int(gb)])
+            clear[key] = min(clear[key], float(dist))  # ≤ the distance (capped at the max)
             if dist < 0.0 and (worst is None or dist < worst[0]):
                 worst = (float(dist), int(ga), int(gb))
+        self._reference = (d.geom_xpos[self._all].copy(), d.geom_xmat[self._all].copy(),
+                           clear)
         if worst is None:
             return None
         dist, ga, gb = worst
