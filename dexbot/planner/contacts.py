@@ -105,7 +105,7 @@ class Contact:
         `c.updated(h=h_new, p=p_new, state=ContactState.SLIDING, slip_direction=d)`.
 
         As `dataclasses.replace` (unknown fields refused, `__post_init__`'s checks run), without
-        its field-by-field `__init__` (the loop updates every contact every frame: 9 → 2 µs)."""
+        its field-by-field `__init__` (the loop updates every contact every frame: 3.6 → 1.2 µs)."""
         unknown = changes.keys() - _CONTACT_FIELDS
         if unknown:
             raise TypeError(f"Contact.updated: no field(s) {sorted(unknown)}; expected some of "

@@ -58,7 +58,7 @@ UNBOUNDED_NM = 1e9
 
 def _replaced(record: Any, **changes: Any) -> Any:
     """`dataclasses.replace` of a frozen dataclass without `__post_init__` (none to run),
-    by copying its fields: 4 µs less a call."""
+    by copying its fields (the loop splits every force plan between the hands)."""
     new = copy.copy(record)
     for name, value in changes.items():
         object.__setattr__(new, name, value)
