@@ -16,12 +16,13 @@ A task of one hand is planned by `loop.Planner`, unchanged.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
-import threading
 import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor, wait
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -55,18 +56,13 @@ SEPARATOR = "/"
 UNBOUNDED_NM = 1e9
 """The bounds [N·m] of a hand's torque-cap rows while it has no contact in the window."""
 
-_BUILD_LOCK = threading.Lock()
-"""Held while a hand's synthesizer is looked up or built: casadi builds its expressions with
-the GIL held but is not safe to build two graphs from two threads, so builds never overlap."""
-
-
-class _SerialBuildCache(SynthesizerCache):
-    """A hand's synthesizer cache whose look-ups and builds hold `_BUILD_LOCK` (the hands'
-    frames run on two threads, `MultiPlanner`)."""
-
-    def get(self, *args, **kwargs):  # type: ignore[no-untyped-def]
-        with _BUILD_LOCK:
-            return super().get(*args, **kwargs)
+def _replaced(record: Any, **changes: Any) -> Any:
+    """`dataclasses.replace` of a frozen dataclass without `__post_init__` (none to run),
+    by copying its fields (the loop splits every force plan between the hands)."""
+    new = copy.copy(record)
+    for name, value in changes.items():
+        object.__setattr__(new, name, value)
+    return new
 
 
 def role_of(contact_id: str) -> str:
@@ -204,11 +200,26 @@ class MultiPlanner:
         parallel_hands: synthesise the hands of a frame on threads of their own (the
             solvers' generated C runs without the GIL, so two hands' SQPs overlap on two
             cores); the plan is the same either way (the hands share nothing in step 2).
+        caches: role -> the synthesizers to reuse for that hand (as `loop.Planner`'s
+            `cache`: repeated plans of the same hands skip building and loading each
+            structure's solver; a plan never depends on an earlier one, the warm starts are
+            reset). One cache per role: two hands never share one (their warm starts would
+            mix). Roles left out get a new cache.
     """
 
     def __init__(self, task: Task, hands: dict[str, Hand] | None = None,
-                 options: PlanOptions | None = None, parallel_hands: bool = False):
+                 options: PlanOptions | None = None, parallel_hands: bool = False,
+                 caches: dict[str, SynthesizerCache] | None = None):
         hands = dict(hands or {})
+        caches = dict(caches or {})
+        roles = [setup.role for setup in task.hands]
+        unknown = sorted(set(caches) - set(roles))
+        if unknown:
+            raise PlanningError(f"caches: no hand of role(s) {unknown}; the task's roles are "
+                                f"{roles}")
+        if len({id(c) for c in caches.values()}) < len(caches):
+            raise PlanningError("caches: expected one SynthesizerCache per role, found one "
+                                "cache given for several roles (their warm starts would mix)")
         self.task = task
         self.options = options or PlanOptions()
         self.parallel_hands = parallel_hands
@@ -226,11 +237,13 @@ class MultiPlanner:
             wrist = WristTrack(view, self.n_frames)
             self.runs.append(HandRun(setup.role, hand, view, wrist,
                                      ContactBook(view, hand, self.states[name], wrist),
-                                     _SerialBuildCache()))
+                                     caches[setup.role] if setup.role in caches
+                                     else SynthesizerCache()))
         grips = [task.planner.grip_force_limit_N
                  if task.planner.grip_force_limit_N is not None
                  else float(r.hand.servo_map.grip_force_limit_N) for r in self.runs]
         self.grip_force_limit_N = float(min(grips))
+        self._split_rows: dict[tuple[str, ...], dict[str, slice | NDArray[np.intp]]] = {}
         self.force_task = dataclasses.replace(
             self.runs[0].task, planner=dataclasses.replace(
                 task.planner, grip_force_limit_N=self.grip_force_limit_N))
@@ -312,18 +325,33 @@ class MultiPlanner:
         return sum(f.result() for f in futures)  # re-raises a hand's error
 
     def _split(self, plan: ForcePlan) -> dict[str, ForcePlan]:
-        """Each hand's part of a force plan (its contacts, in plan order)."""
+        """Each hand's part of a force plan (its contacts, in plan order). The hands' rows are
+        found once per set of contact ids (a slice where they are consecutive: views, no
+        copies), and the parts are made without `dataclasses.replace`'s `__init__` (the two
+        frozen records have no checks of their own)."""
+        ids = tuple(c.id for c in plan.contacts)
+        rows = self._split_rows.get(ids)
+        if rows is None:
+            rows = {}
+            for r in self.runs:
+                idx = [i for i, cid in enumerate(ids) if role_of(cid) == r.role]
+                consecutive = bool(idx) and idx == list(range(idx[0], idx[-1] + 1))
+                rows[r.role] = (slice(idx[0], idx[-1] + 1) if consecutive
+                                else np.array(idx, dtype=np.intp))
+            self._split_rows[ids] = rows
         out = {}
+        d = plan.diagnostics
         for r in self.runs:
-            idx = [i for i, c in enumerate(plan.contacts) if role_of(c.id) == r.role]
-            d = plan.diagnostics
-            out[r.role] = dataclasses.replace(
-                plan, contacts=tuple(plan.contacts[i] for i in idx),
+            at = rows[r.role]
+            contacts = plan.contacts[at] if isinstance(at, slice) else tuple(
+                plan.contacts[i] for i in at)
+            out[r.role] = _replaced(
+                plan, contacts=contacts,
                 added=tuple(c for c in plan.added if role_of(c.id) == r.role),
-                lambdas=plan.lambdas[idx], bases_world=plan.bases_world[idx],
-                forces_world=plan.forces_world[idx],
-                diagnostics=dataclasses.replace(d, normal_force_N=d.normal_force_N[idx],
-                                                friction_ratio=d.friction_ratio[idx]))
+                lambdas=plan.lambdas[at], bases_world=plan.bases_world[at],
+                forces_world=plan.forces_world[at],
+                diagnostics=_replaced(d, normal_force_N=d.normal_force_N[at],
+                                      friction_ratio=d.friction_ratio[at]))
         return out
 
     def _run(self, progress: Callable[[int, int], None] | None) -> MultiPlanResult:
