@@ -33,7 +33,12 @@ class SynthesisOptions:
     Attributes:
         solver: "sqp" (default) or "ipopt" (an `NLPSolver` or its name; stored as NLPSolver).
         regularization: ε of the proximal term (`rows.objective`).
-        tol: tolerance on the scaled constraint violation and on stationarity.
+        tol: tolerance on the scaled constraint violation and on stationarity (rows in
+            mm, in torque caps and in 1; the SQP's tol_pr and tol_du, Ipopt's tol). 1e-7 is
+            1e-10 m on Eq. 6 and 1e-7 τ̄ on Eq. 5, four orders inside the plan checks' 1e-6;
+            the SQP converges quadratically, so its last step usually lands far inside it
+            (with 1e-8, 47 % of turn_box_wrist's frames took a third SQP iteration for a
+            step of ~1e-7 that 1e-7 does without).
         max_iter: iteration cap per frame.
         jit: generate the SQP's functions as C (`compiled`: once per contact structure,
             cached on disk): True, False, or None (default) for "when a C compiler exists,
@@ -46,7 +51,7 @@ class SynthesisOptions:
 
     solver: NLPSolver | str = NLPSolver.SQP
     regularization: float = 1e-6
-    tol: float = 1e-8
+    tol: float = 1e-7
     max_iter: int = 60
     jit: bool | None = None
     convexify: bool = False

@@ -240,7 +240,9 @@ class HandSynthesizer:
         viol = np.maximum(lbg - g, 0.0) + np.maximum(g - ubg, 0.0)
         xv = np.maximum(lbx - x, 0.0) + np.maximum(x - ubx, 0.0)
         max_res = float(max(viol.max(initial=0.0), xv.max(initial=0.0)))
-        success = bool(stats.get("success", False)) or max_res < 1e3 * o.tol
+        # a solve the SQP did not call converged still counts when it is within 1e2 × tol
+        # (1e-5 scaled at the default tol)
+        success = bool(stats.get("success", False)) or max_res < 1e2 * o.tol
         self._warm = _Warm(x, sol["lam_x"].copy(), sol["lam_g"].copy(),
                            None if self._warm is None else self._warm.x)
         iterations = stats.get("iter_count")
