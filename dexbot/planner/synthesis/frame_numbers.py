@@ -44,22 +44,22 @@ def parameters(nlp: SynthesisNLP, slots: Sequence[ContactSlot], fr: FrameInput,
     L = nlp.layout
     P = np.zeros(L.n_p)
     s = L.par
-    P[s["q1"]] = fr.q_prev
-    P[s["q2"]] = fr.q_prev2
-    P[s["dt"]] = fr.dt
-    P[s["ubar"]] = fr.ubar
-    P[s["w_u"]] = fr.w_u
-    P[s["w_q"]] = fr.w_q
-    for k, Hk in enumerate(fr.base_poses):
-        P[s[f"H{k}"]] = np.asarray(Hk, float).reshape(4, 4).ravel(order="F")
-    for j in range(L.n_objects):
-        P[s[f"Rs{j}"]] = np.asarray(fr.object_rot[j], float).reshape(3, 3).ravel(order="F")
-        P[s[f"os{j}"]] = fr.object_pos[j]
-    for i, (slot, c) in enumerate(zip(slots, fr.contacts, strict=True)):
-        R = np.asarray(fr.object_rot[slot.object_index], float).reshape(3, 3)
-        push = -R @ slot.object_patch.normal_np(c.p_prev)
+    at = nlp.parameter_blocks
+    P[at.q1] = fr.q_prev
+    P[at.q2] = fr.q_prev2
+    P[at.dt] = fr.dt
+    P[at.ubar] = fr.ubar
+    P[at.w_u] = fr.w_u
+    P[at.w_q] = fr.w_q
+    for sl, Hk in zip(at.H, fr.base_poses, strict=True):
+        P[sl] = np.asarray(Hk, float).reshape(4, 4).ravel(order="F")
+    rot = [np.asarray(fr.object_rot[j], float).reshape(3, 3) for j in range(L.n_objects)]
+    for j, (sl_R, sl_o) in enumerate(zip(at.Rs, at.os, strict=True)):
+        P[sl_R] = rot[j].ravel(order="F")
+        P[sl_o] = fr.object_pos[j]
+    for (start, stop), slot, c in zip(at.contacts, slots, fr.contacts, strict=True):
+        push = -rot[slot.object_index] @ slot.object_patch.normal_np(c.p_prev)
         frame = np.array(tangent_frame(push, c.tangent))  # rows n, t1, t2
-        start, stop = s[f"c{i}_fhat"].start, s[f"c{i}_poff"].stop
         # one contact's blocks are contiguous, in `ContactParameters` order
         P[start:stop] = np.concatenate([
             frame @ np.asarray(c.force, float), c.tangent, c.h_prev, c.p_prev, c.x_h_prev,
@@ -218,21 +218,30 @@ _FAMILIES = (("coincidence", coincidence_bounds), ("separation", separation_boun
 """The contact row families whose bounds depend on the frame, with their bounds."""
 
 
-def _established(c: ContactInput) -> bool:
+def gap_open(c: ContactInput) -> bool:
+    """The contact's receding gap σ is open (an added contact approaching)."""
+    return bool(np.asarray(c.gap).any())
+
+
+def _established(c: ContactInput, gap: bool) -> bool:
     """An enforced, sticking contact without receding slack: every family's bounds are the
-    NLP's defaults (Eq. 6, the tangency and Eq. 7 = 0, the separation free)."""
+    NLP's defaults (Eq. 6, the tangency and Eq. 7 = 0, the separation free). `gap`: its
+    `gap_open`."""
     return (c.enforce_contact and c.slip is SlipMode.STICK and c.tangency_slack == 0
-            and not np.any(c.gap))
+            and not gap)
 
 
 def row_bounds(nlp: SynthesisNLP, fr: FrameInput, bases: BaseBounds | None = None,
-               lines: dict[int, Vec] | None = None) -> tuple[Vec, Vec]:
+               lines: dict[int, Vec] | None = None, gaps: Sequence[bool] | None = None
+               ) -> tuple[Vec, Vec]:
     """(lbg, ubg) of frame `fr`: the default bounds with each contact's and line's state
-    (`bases`, `lines`: the frame's base bounds and line wrenches where computed already)."""
+    (`bases`, `lines`, `gaps`: the frame's base bounds, line wrenches and `gap_open` per
+    contact where computed already)."""
     lbg = nlp.g_lo.copy()
     ubg = nlp.g_hi.copy()
-    for rows, c in zip(nlp.layout.contact_rows, fr.contacts, strict=True):
-        if _established(c):  # the default bounds are its state's (most contacts, most frames)
+    gaps = gaps if gaps is not None else [gap_open(c) for c in fr.contacts]
+    for rows, c, gap in zip(nlp.layout.contact_rows, fr.contacts, gaps, strict=True):
+        if _established(c, gap):  # the defaults are its state's (most contacts, most frames)
             continue
         for name, bound in _FAMILIES:
             lbg[rows[name]], ubg[rows[name]] = FREE if not c.enforce_contact else bound(c)
@@ -278,6 +287,8 @@ class FrameArrays:
     lbg: Vec
     ubg: Vec
     x0: Vec
+    approaching: bool = False
+    """A contact's gap is open (`gap_open`)."""
 
 
 def frame_arrays(nlp: SynthesisNLP, slots: Sequence[ContactSlot], fr: FrameInput
@@ -285,8 +296,9 @@ def frame_arrays(nlp: SynthesisNLP, slots: Sequence[ContactSlot], fr: FrameInput
     """`parameters`, `joint_bounds`, `row_bounds` and `initial_guess` of frame `fr`, with the
     numbers they share (the planned bases' bounds, the line wrenches) computed once."""
     bases = BaseBounds.of(nlp, fr)
-    lines = {j: line_wrench(fr, j) for j in set(nlp.pairs) | set(nlp.layout.line_rows)}
+    lines = {j: line_wrench(fr, j) for j in nlp.line_objects}
+    gaps = [gap_open(c) for c in fr.contacts]
     lbx, ubx = joint_bounds(nlp, fr, bases)
-    lbg, ubg = row_bounds(nlp, fr, bases, lines)
+    lbg, ubg = row_bounds(nlp, fr, bases, lines, gaps)
     return FrameArrays(parameters(nlp, slots, fr, lines), lbx, ubx, lbg, ubg,
-                       initial_guess(nlp, fr, bases))
+                       initial_guess(nlp, fr, bases), any(gaps))

@@ -19,6 +19,7 @@ every frame with the same contacts.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -127,6 +128,39 @@ class SynthesisNLP:
     hi_q: Vec
     vmax: Vec
     bases: tuple[str, ...] = ()
+
+    @functools.cached_property
+    def parameter_blocks(self) -> ParameterBlocks:
+        """The parameter blocks `frame_numbers.parameters` fills every frame, looked up once."""
+        s = self.layout.par
+        return ParameterBlocks(
+            s["q1"], s["q2"], s["dt"], s["ubar"], s["w_u"], s["w_q"],
+            [s[f"H{k}"] for k in range(sum(1 for name in s if name.startswith("H")))],
+            [s[f"Rs{j}"] for j in range(self.layout.n_objects)],
+            [s[f"os{j}"] for j in range(self.layout.n_objects)],
+            [(s[f"c{i}_fhat"].start, s[f"c{i}_poff"].stop) for i in range(self.layout.m)])
+
+    @functools.cached_property
+    def line_objects(self) -> list[int]:
+        """The objects with a line wrench in the parameters or a line row."""
+        return sorted(set(self.pairs) | set(self.layout.line_rows))
+
+
+@dataclass(frozen=True)
+class ParameterBlocks:
+    """Slices of the parameter vector: the frame's scalars and vectors, each hand's base pose,
+    each object's pose, and each contact's contiguous block (start, stop)."""
+
+    q1: slice
+    q2: slice
+    dt: slice
+    ubar: slice
+    w_u: slice
+    w_q: slice
+    H: list[slice]
+    Rs: list[slice]
+    os: list[slice]
+    contacts: list[tuple[int, int]]
 
 
 def _check(hands: Sequence[Hand], n_objects: int, slots: Sequence[ContactSlot]) -> None:

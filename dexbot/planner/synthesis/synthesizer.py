@@ -108,6 +108,10 @@ class HandSynthesizer:
         self._groups = self._residual_groups()
         self._h_index = _index(self.layout.h)
         self._p_index = _index(self.layout.p)
+        self._coincidence_index = _index([r["coincidence"] for r in self.layout.contact_rows])
+        self._contacts_of_object = [
+            (j, np.array([i for i, sl in enumerate(self.slots) if sl.object_index == j]))
+            for j in sorted({sl.object_index for sl in self.slots})]
         self.build_time_s = time.perf_counter() - t0
         self._warm: _Warm | None = None
 
@@ -208,7 +212,7 @@ class HandSynthesizer:
         if self._warm is not None:
             w = self._warm
             x0[L.u] = w.x[L.u]
-            if any(np.any(c.gap != 0) for c in fr.contacts):
+            if arrays.approaching:
                 x0[L.q] = np.clip(w.x[L.q], lbx[L.q], ubx[L.q])
             else:  # the joints at constant velocity (SQP iterations over the eight scenarios:
                 # 990 -> 895); not while a contact approaches (there it stalled once more)
@@ -267,15 +271,14 @@ class HandSynthesizer:
     def _hand_points(self, fr: FrameInput, x: Vec, g: Vec) -> Vec:
         """The solved hand points E(q)h (m×3, world [m]) from the solve's own outputs: Eq. 6's
         rows are (E(q)h − E(s)(p + δ))/1 mm, so E(q)h = 1 mm·g_eq6 + R_s(p + δ) + o_s (no second
-        casadi call; equal to `SynthesisNLP.points` to rounding)."""
-        L = self.layout
-        out = np.empty((L.m, 3))
-        for i, (slot, c) in enumerate(zip(self.slots, fr.contacts, strict=True)):
-            j = slot.object_index
+        casadi call; equal to `SynthesisNLP.points` to rounding), every contact of an object
+        at once."""
+        out = LENGTH_SCALE_M * g[self._coincidence_index].reshape(-1, 3)
+        local = x[self._p_index].reshape(-1, 3) + np.array([c.p_offset for c in fr.contacts],
+                                                            float).reshape(-1, 3)
+        for j, on in self._contacts_of_object:
             R = np.asarray(fr.object_rot[j], float).reshape(3, 3)
-            out[i] = (LENGTH_SCALE_M * g[L.contact_rows[i]["coincidence"]]
-                      + R @ (x[L.p[i]] + np.asarray(c.p_offset, float))
-                      + np.asarray(fr.object_pos[j], float))
+            out[on] += local[on] @ R.T + np.asarray(fr.object_pos[j], float)
         return out
 
     def _base_pose(self, fr: FrameInput, k: int, x: Vec) -> Vec:
