@@ -55,6 +55,7 @@ def _check(seen) -> None:
                          (a.ubx, ubx), (a.lbg, lbg), (a.ubg, ubg),
                          (a.x0, frame_numbers.initial_guess(nlp, fr))):
             assert np.array_equal(got, ref)
+        assert a.approaching == any(np.any(np.asarray(c.gap) != 0) for c in fr.contacts)
         viol = np.maximum(rng.normal(size=syn.layout.n_g), 0.0)
         assert syn._residuals(viol) == _loop_residuals(syn, viol)
         assert syn._residuals(np.zeros(syn.layout.n_g)) == dict.fromkeys(
@@ -78,6 +79,25 @@ def test_a_two_contact_holds_line_wrench_is_shared_alike(leap_hand, frame_setup)
     frames = [nlp_tests._frame(task, q0, H, eq, inputs, R, o, line_wrench=[w])
               for w in (None, np.zeros(6), np.array([0.0, 0.0, 2.0, 0.01, 0.0, 0.0]))]
     _check([(syn, fr) for fr in frames])
+
+
+def test_an_approaching_contacts_gap_selects_its_bounds_and_warm_start(leap_hand, frame_setup):
+    """A contact with an open receding gap σ: the frame is `approaching` and that contact's
+    Eq. 6 rows are bounded by ±σ/1 mm (the others' stay at 0), as in the separate functions."""
+    task, _, _, q0, H, eq, _, syn = frame_setup
+    sigma, inputs, R, o = nlp_tests._receding_inputs(leap_hand, frame_setup)
+    fr = nlp_tests._frame(task, q0, H, eq, inputs, R, o)
+    a = frame_numbers.frame_arrays(syn.nlp, syn.slots, fr)
+    assert a.approaching
+    rows = syn.layout.contact_rows
+    assert np.array_equal(a.ubg[rows[2]["coincidence"]], sigma[2] / 1e-3)
+    assert np.array_equal(a.lbg[rows[2]["coincidence"]], -sigma[2] / 1e-3)
+    for i in (0, 1):
+        assert not a.lbg[rows[i]["coincidence"]].any() and not a.ubg[rows[i]["coincidence"]].any()
+    _check([(syn, fr)])
+    inputs[2].gap = np.zeros(3)
+    assert not frame_numbers.frame_arrays(
+        syn.nlp, syn.slots, nlp_tests._frame(task, q0, H, eq, inputs, R, o)).approaching
 
 
 class _Groups(HandSynthesizer):
