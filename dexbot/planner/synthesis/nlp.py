@@ -135,10 +135,18 @@ class SynthesisNLP:
         s = self.layout.par
         return ParameterBlocks(
             s["q1"], s["q2"], s["dt"], s["ubar"], s["w_u"], s["w_q"],
-            [s[f"H{k}"] for k in range(sum(1 for name in s if name.startswith("H")))],
+            [s[f"H{k}"] for k in range(self.n_hands)],
             [s[f"Rs{j}"] for j in range(self.layout.n_objects)],
             [s[f"os{j}"] for j in range(self.layout.n_objects)],
             [(s[f"c{i}_fhat"].start, s[f"c{i}_poff"].stop) for i in range(self.layout.m)])
+
+    @property
+    def n_hands(self) -> int:
+        """The hands of the problem (one base pose H{k} each in the parameters)."""
+        k = 0
+        while f"H{k}" in self.layout.par:
+            k += 1
+        return k
 
     @functools.cached_property
     def line_objects(self) -> list[int]:
