@@ -121,9 +121,32 @@ def test_block_tridiagonal_window_solves_as_the_dense_one(monkeypatch):
     factor = joint_window._block_tridiagonal_inverse_factor
     used = []
     monkeypatch.setattr(joint_window, "_block_tridiagonal_inverse_factor",
-                        lambda H, b: used.append(b) or factor(H, b))
+                        lambda H, b, **kw: used.append(b) or factor(H, b, **kw))
     for start in (None, want):
         got, ok, status = joint_window._solve_daqp(M, start, block=8)
         assert ok, status
         assert np.max(np.abs(got - want)) <= 1e-8 * (1.0 + np.max(np.abs(want)))
     assert used == [8, 8]
+
+
+def test_frame_block_rows_solve_as_the_dense_window():
+    """Rows block diagonal by frame (`frame_rows`: AR⁻¹ taken block by block, the band check
+    skipped), then rows over every frame: the same optimum as DAQP's dense path."""
+    rng = np.random.default_rng(11)
+    b, n, ro = 8, 5, 3
+    M = _window(rng, nx=n * b, n_eq=n * 2, n_in=n + 4)
+    A = M["a"]
+    frame = np.repeat(np.arange(n), ro)  # frame of each of the first n·ro rows
+    A[:n * ro] *= (np.arange(n * b)[None, :] // b == frame[:, None])
+    x_feasible = np.abs(rng.normal(size=n * b))
+    r = A @ x_feasible
+    M["lba"], M["uba"] = r - rng.uniform(0.0, 0.3, r.size), r + rng.uniform(0.0, 0.3, r.size)
+    M["lba"][::4] = M["uba"][::4] = r[::4]  # some equality rows among the blocks
+    M["h"] = _block_tridiagonal(rng, b, n)
+    want = _dense(M)
+    for start in (None, want):
+        got, ok, status = joint_window._solve_daqp(M, start, block=b, frame_rows=ro)
+        assert ok and status == "daqp exit flag 1 (least-distance form)"
+        assert np.max(np.abs(got - want)) <= 1e-8 * (1.0 + np.max(np.abs(want)))
+        plain, *_ = joint_window._solve_daqp(M, start, block=b)
+        assert np.max(np.abs(got - plain)) <= 1e-12 * (1.0 + np.max(np.abs(want)))

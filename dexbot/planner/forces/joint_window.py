@@ -382,6 +382,7 @@ class _Reduction:
     lam: NDArray[np.int64]  # indices of λ in x
     W: Vec  # (n, nw, nλ per frame)
     w0: Vec  # (n, nw)
+    frame_rows: int  # the reduced rows per frame before the bounded joint variables' rows
 
     def full(self, y: Vec) -> Vec:
         n, nw, nl = self.W.shape
@@ -458,7 +459,7 @@ def reduce_joints(P: JointWindowProblem, M: dict[str, Vec]) -> _Reduction | None
     uba = np.concatenate([(uba2[:, other] - shift).ravel(), ubw[tb, ib] - w0[tb, ib]])
     reduced = {"h": Hr, "g": gr, "a": Ar, "lba": lba, "uba": uba,
                "lbx": M["lbx"][lam], "ubx": M["ubx"][lam]}
-    return _Reduction(reduced, lam, W, w0)
+    return _Reduction(reduced, lam, W, w0, ro)
 
 
 LDP_WARM_TOL = 1e-12
@@ -472,14 +473,14 @@ _LDP_MODELS = threading.local()
 """Per thread: (variables, rows) -> the `daqp.Model` of `_solve_ldp` (its workspace)."""
 
 
-def _solve_daqp(M: dict[str, Vec], start: Vec | None = None, block: int | None = None
-                ) -> tuple[Vec, bool, str]:
+def _solve_daqp(M: dict[str, Vec], start: Vec | None = None, block: int | None = None,
+                frame_rows: int | None = None) -> tuple[Vec, bool, str]:
     """DAQP through its own Python interface (the λ fixed at zero removed), `start` (full
     length) its primal warm start (the initial active set: the constraints active there).
     First in its least-distance form with H factorised here (`_solve_ldp`); where that fails
     (H not positive definite to LAPACK, or DAQP's exit flag not 1) the dense form, where
     DAQP factorises H itself, as `window_qp.DaqpWindowQP` does below its least-distance
-    size."""
+    size. `block`, `frame_rows`: `_solve_ldp`'s structure, used where no λ is removed."""
     import daqp
 
     from dexbot.planner.forces.window_qp import DAQP_EQUALITY, DAQP_INF, DAQP_OPTIONS
@@ -496,7 +497,8 @@ def _solve_daqp(M: dict[str, Vec], start: Vec | None = None, block: int | None =
     x0 = (None if start is None or start.size != lbx.size or not np.all(np.isfinite(start))
           else np.ascontiguousarray(start[keep]))
     x = np.zeros(len(lbx))
-    y = _solve_ldp(H, g, A, bu, bl, sense, x0, block if every else None)
+    y = (_solve_ldp(H, g, A, bu, bl, sense, x0, block, frame_rows) if every
+         else _solve_ldp(H, g, A, bu, bl, sense, x0))
     if y is not None:
         x[keep] = y
         return x, True, "daqp exit flag 1 (least-distance form)"
@@ -507,22 +509,25 @@ def _solve_daqp(M: dict[str, Vec], start: Vec | None = None, block: int | None =
     return x, flag == 1, f"daqp exit flag {flag}"
 
 
-def _block_tridiagonal_inverse_factor(H: Vec, b: int) -> Vec | None:
+def _block_tridiagonal_inverse_factor(H: Vec, b: int, banded: bool = False) -> Vec | None:
     """R⁻¹ (upper triangular) of H = RᵀR for H block tridiagonal in b × b blocks (the reduced
     joint window: Eq. 3 couples consecutive frames only), by blocks: R is upper block
     bidiagonal, D_t = chol(H_tt − U_{t−1}ᵀU_{t−1}), U_t = D_t⁻ᵀ H_{t,t+1}, and R⁻¹ block row
     by block row from the last, X_tt = D_t⁻¹, X_{t,s} = −D_t⁻¹ U_t X_{t+1,s} (a third of
     the dense factorisation's and inversion's work). None if H has entries outside the
-    block band (then the dense factorisation decides) or is not positive definite."""
+    block band (then the dense factorisation decides; `banded`: the caller built H on the
+    band, the check is skipped) or is not positive definite."""
     nx = H.shape[0]
     if b <= 0 or nx % b or nx == b:
         return None
     n = nx // b
     H4 = H.reshape(n, b, n, b)
-    tt = np.arange(n)
-    band = np.count_nonzero(H4[tt, :, tt, :]) + 2 * np.count_nonzero(H4[tt[:-1], :, tt[1:], :])
-    if band != np.count_nonzero(H):
-        return None
+    if not banded:
+        tt = np.arange(n)
+        band = (np.count_nonzero(H4[tt, :, tt, :])
+                + 2 * np.count_nonzero(H4[tt[:-1], :, tt[1:], :]))
+        if band != np.count_nonzero(H):
+            return None
     D, U = [], []
     S = H4[0, :, 0, :]
     for t in range(n):
@@ -547,20 +552,26 @@ def _block_tridiagonal_inverse_factor(H: Vec, b: int) -> Vec | None:
 
 
 def _solve_ldp(H: Vec, g: Vec, A: Vec, bu: Vec, bl: Vec, sense: NDArray[np.intc],
-               start: Vec | None, block: int | None = None) -> Vec | None:
+               start: Vec | None, block: int | None = None, frame_rows: int | None = None
+               ) -> Vec | None:
     """min ½xᵀHx + gᵀx, bl ≤ [x; Ax] ≤ bu (`sense` as DAQP's) by DAQP in its least-distance
     form, z = Rx with H = RᵀR (R from LAPACK): min ½‖z‖² + (R⁻ᵀg)ᵀz subject to the bounds
     on [R⁻¹; AR⁻¹]z, the problem DAQP itself builds from a dense H, with its Cholesky
     factor, R⁻¹ and AR⁻¹ from LAPACK and BLAS instead of its own loops (bottle_twist's
     144 × 144 window: about half of DAQP's time), and the working set started at the
     constraints active at `start` (within `LDP_WARM_TOL`, as DAQP's `primal_start`). The
-    `daqp.Model` is kept per size and thread. None if H is not positive definite or DAQP
-    does not report an optimum."""
+    `daqp.Model` is kept per size and thread. `frame_rows` (with `block`, from
+    `reduce_joints`): H is block tridiagonal by construction and A's first n·frame_rows rows
+    are block diagonal by frame (frame t's rows touch frame t's `block` variables only), so
+    their AR⁻¹ is taken block by block (R⁻¹ is block upper triangular: a seventh of the
+    dense product's work). None if H is not positive definite or DAQP does not report an
+    optimum."""
     import daqp
 
     from dexbot.planner.forces.window_qp import DAQP_ACTIVE, DAQP_LOWER, DAQP_OPTIONS
 
-    R_inv = None if block is None else _block_tridiagonal_inverse_factor(H, block)
+    R_inv = (None if block is None
+             else _block_tridiagonal_inverse_factor(H, block, banded=frame_rows is not None))
     if R_inv is None:
         R, info = dpotrf(H, lower=0, clean=1)
         if info != 0:
@@ -571,7 +582,16 @@ def _solve_ldp(H: Vec, g: Vec, A: Vec, bu: Vec, bl: Vec, sense: NDArray[np.intc]
     nx, na = H.shape[0], A.shape[0]
     L = np.empty((nx + na, nx))
     L[:nx] = R_inv
-    np.matmul(A, R_inv, out=L[nx:])
+    if frame_rows is not None and block is not None and R_inv.shape[0] % block == 0:
+        n, ro = nx // block, frame_rows
+        AR = L[nx:]
+        AR[:n * ro] = 0.0
+        for t in range(n):  # rows of frame t: A_t (ro × block) times R⁻¹'s block row t
+            rows, cols = slice(t * ro, (t + 1) * ro), slice(t * block, (t + 1) * block)
+            np.matmul(A[rows, cols], R_inv[cols, t * block:], out=AR[rows, t * block:])
+        np.matmul(A[n * ro:], R_inv, out=AR[n * ro:])
+    else:
+        np.matmul(A, R_inv, out=L[nx:])
     f = R_inv.T @ g
     if start is not None:
         r = np.concatenate([start, A @ start])
@@ -634,7 +654,8 @@ def solve(P: JointWindowProblem, solver: str = "daqp", start: Vec | None = None
     red = reduce_joints(P, M) if solver == "daqp" else None
     if red is not None:
         y, ok, status = _solve_daqp(red.M, None if start is None or start.size != M["g"].size
-                                    else start[red.lam], 4 * P.F.shape[0])  # λ per frame
+                                    else start[red.lam], 4 * P.F.shape[0],  # λ per frame
+                                    red.frame_rows)
         x = red.full(y)
     elif solver == "daqp":
         x, ok, status = _solve_daqp(M, start)
