@@ -42,7 +42,6 @@ from scipy.linalg.lapack import dpotrf, dtrtri, dtrtrs
 from dexbot.planner.forces.assembly import NULL_VECTOR, REGULARISATION
 from dexbot.planner.forces.problem import ACCEPT_RTOL
 from dexbot.planner.friction import tangent_frame
-from dexbot.planner.newton_euler import skew
 
 Vec = NDArray[np.float64]
 
@@ -206,9 +205,13 @@ def _joint_maps(P: JointWindowProblem, axes: Vec) -> tuple[Vec, Vec]:
     for j, jt in enumerate(P.joints):
         x = P.c[jt.parent] + P.R[jt.parent] @ jt.point_m  # (n, 3) joint points
         for out, o, sign in ((child, jt.child, 1.0), (parent, jt.parent, -1.0)):
-            out[j, :, :3, :3] = sign * np.eye(3)
-            out[j, :, 3:, 3:] = sign * axes[j]
-            out[j, :, 3:, :3] = sign * skew(x - P.c[o])  # every frame at once
+            blk = out[j]
+            blk[:, 0, 0] = blk[:, 1, 1] = blk[:, 2, 2] = sign
+            blk[:, 3:, 3:] = axes[j] if sign > 0 else -axes[j]
+            d = x - P.c[o] if sign > 0 else P.c[o] - x  # sign · (x_J − c_o), every frame
+            blk[:, 3, 1], blk[:, 3, 2] = -d[:, 2], d[:, 1]  # [sign · (x_J − c_o)]×
+            blk[:, 4, 0], blk[:, 4, 2] = d[:, 2], -d[:, 0]
+            blk[:, 5, 0], blk[:, 5, 1] = -d[:, 1], d[:, 0]
     return child, parent
 
 
@@ -246,17 +249,19 @@ def assemble(P: JointWindowProblem, axes: Vec | None = None, RF: Vec | None = No
     # the λ block, H[t, c, i, t', c', i']: a view of H (splitting a frame's λ axis into
     # (contact, edge) needs no copy)
     Hl = H4[:, :4 * m, :, :4 * m].reshape(n, m, 4, n, m, 4)
-    Hl[at, ac, :, at, ac, :] = twice * np.einsum("tcki,tckj->tcij", FF, FF)
-    off = -2.0 * np.einsum("tcki,tckj->tcij", FF[:-1], FF[1:])
+    FtF = FF.transpose(0, 1, 3, 2) @ FF  # (n, m, 4, 4)
+    off = -2.0 * (FF[:-1].transpose(0, 1, 3, 2) @ FF[1:])
     Hl[at[:-1], ac, :, at[1:], ac, :] = off
     Hl[at[1:], ac, :, at[:-1], ac, :] = off.transpose(0, 1, 3, 2)
     g2[0, :4 * m] = (-2.0 * (P.F[:, 0].transpose(0, 2, 1) @ P.f_prev[:, :, None])).ravel()
-    reg_static = _REG_STATIC
     st = P.static.T[:, :, None, None]  # (n, m, 1, 1)
-    Hl[at, ac, :, at, ac, :] += 2 * (st * reg_static + ((1 - st) * REGULARISATION)
-                                     * (np.eye(4) * (1 - P.free.transpose(1, 0, 2))[:, :, None, :]))
-    for j in range(J):
-        H4[tt, wj(j), tt, wj(j)] += 2 * REGULARISATION * np.eye(JOINT_VARIABLES)
+    diag = twice * FtF
+    diag += 2 * (st * _REG_STATIC + ((1 - st) * REGULARISATION)
+                 * (np.eye(4) * (1 - P.free.transpose(1, 0, 2))[:, :, None, :]))
+    Hl[at, ac, :, at, ac, :] = diag  # Eq. 3's diagonal blocks and the regularisers
+    if J:  # ρ‖w_J‖²: the joint variables' diagonal (zero until here)
+        d = (tt[:, None] * per + np.arange(4 * m, per)).ravel()
+        H.reshape(-1)[d * (nx + 1)] = 2 * REGULARISATION
     # rows: per frame, 6 per object, then one grip row per contact, then the torque caps
     nt, ns = P.n_torque, int(P.spring is not None)
     rows = 6 * n_obj + m + nt + ns
@@ -407,6 +412,23 @@ def _reduction_indices(m: int, n: int, n_obj: int, children: tuple[int, ...], ex
     return lam, child, np.setdiff1d(np.arange(rows), child)
 
 
+def _joint_map_inverse(C: Vec, chained: bool) -> Vec:
+    """(n, 6J, 6J) C_t⁻¹ of `reduce_joints`' per-frame maps C_t. Without a chain (no joint's
+    parent is another's child) C_t is block diagonal, each joint's block [I 0; S Q] (`_joint_maps`:
+    S = [x_J − c]×, Q the orthonormal torque axes), so C_t⁻¹ is [I 0; −QᵀS Qᵀ] block by
+    block; a chain's block-triangular C_t by LU (`np.linalg.inv`)."""
+    if chained:
+        return np.asarray(np.linalg.inv(C), dtype=np.float64)
+    Ci = np.zeros_like(C)
+    for s in range(0, C.shape[1], JOINT_VARIABLES):
+        f, tq = slice(s, s + 3), slice(s + 3, s + JOINT_VARIABLES)
+        Qt = C[:, tq, tq].transpose(0, 2, 1)
+        Ci[:, f, f] = np.eye(3)
+        Ci[:, tq, f] = -(Qt @ C[:, tq, f])
+        Ci[:, tq, tq] = Qt
+    return Ci
+
+
 def reduce_joints(P: JointWindowProblem, M: dict[str, Vec]) -> _Reduction | None:
     """The window QP `M` (`assemble`) over the hand contacts' λ alone: each joint's six
     variables are fixed by its child's six Newton–Euler rows, [G_c  C] [λ; w] = b_c with C
@@ -434,7 +456,7 @@ def reduce_joints(P: JointWindowProblem, M: dict[str, Vec]) -> _Reduction | None
     Ab = A.reshape(n, rows, n, per)[tt, :, tt, :]  # (n, rows, per): each frame's block
     lba2, uba2 = M["lba"].reshape(n, rows), M["uba"].reshape(n, rows)
     C, G = Ab[:, child, nl:], Ab[:, child, :nl]  # (n, nw, nw), (n, nw, nl)
-    Ci = np.linalg.inv(C)
+    Ci = _joint_map_inverse(C, any(jt.parent in children for jt in P.joints))
     W = -(Ci @ G)  # w_t = W_t λ_t + w0_t
     w0 = (Ci @ lba2[:, child, None])[:, :, 0]
     H4 = H.reshape(n, per, n, per)
