@@ -80,10 +80,18 @@ def tangent_frame(
 
     Computed on Python floats (the loop calls it a few times per contact and frame; numpy's
     per-call overhead on 3-vectors is most of the cost)."""
+    n, t1, t2 = tangent_frame_floats(push, tangent)
+    return np.array(n), np.array(t1), np.array(t2)
+
+
+def tangent_frame_floats(
+    push: NDArray[np.float64], tangent: NDArray[np.float64] | None = None
+) -> tuple[tuple[float, float, float], ...]:
+    """`tangent_frame` as three tuples of Python floats (n, t1, t2), bit for bit the same:
+    for callers that go on in scalar arithmetic (no arrays made, ~3 µs less a call)."""
     px, py, pz = np.asarray(push, dtype=float).reshape(3).tolist()
     ref = None if tangent is None else np.asarray(tangent, dtype=float).reshape(3).tolist()
-    n, t1, t2 = _frame_floats(px, py, pz, ref)
-    return np.array(n), np.array(t1), np.array(t2)
+    return _frame_floats(px, py, pz, ref)
 
 
 def _frame_floats(px: float, py: float, pz: float, ref: list[float] | None
