@@ -37,7 +37,7 @@ from dataclasses import dataclass
 import casadi as cs
 import numpy as np
 from numpy.typing import NDArray
-from scipy.linalg.lapack import dpotrf, dtrtri, dtrtrs
+from scipy.linalg.lapack import dpotrf, dtrtri
 
 from dexbot.planner.forces.assembly import NULL_VECTOR, REGULARISATION
 from dexbot.planner.forces.problem import ACCEPT_RTOL
@@ -550,26 +550,24 @@ def _block_tridiagonal_inverse_factor(H: Vec, b: int, banded: bool = False) -> V
                 + 2 * np.count_nonzero(H4[tt[:-1], :, tt[1:], :]))
         if band != np.count_nonzero(H):
             return None
-    D, U = [], []
+    X = np.zeros((nx, nx))
+    U = []
     S = H4[0, :, 0, :]
-    for t in range(n):
+    for t in range(n):  # D_t⁻¹ on X's diagonal, U_t = D_t⁻ᵀ H_{t,t+1} by that inverse
         Dt, info = dpotrf(S, lower=0, clean=1)
         if info != 0:
             return None
-        D.append(Dt)
-        if t + 1 < n:
-            Ut, info = dtrtrs(Dt, H4[t, :, t + 1, :], lower=0, trans=1)
-            U.append(Ut)
-            S = H4[t + 1, :, t + 1, :] - Ut.T @ Ut
-    X = np.zeros((nx, nx))
-    for t in range(n - 1, -1, -1):
-        Dinv, info = dtrtri(D[t], lower=0)
+        rows = slice(t * b, (t + 1) * b)
+        X[rows, rows], info = dtrtri(Dt, lower=0)
         if info != 0:
             return None
-        rows = slice(t * b, (t + 1) * b)
-        X[rows, rows] = Dinv
         if t + 1 < n:
-            X[rows, (t + 1) * b:] = -(Dinv @ U[t]) @ X[(t + 1) * b:(t + 2) * b, (t + 1) * b:]
+            Ut = X[rows, rows].T @ H4[t, :, t + 1, :]
+            U.append(Ut)
+            S = H4[t + 1, :, t + 1, :] - Ut.T @ Ut
+    for t in range(n - 2, -1, -1):
+        rows = slice(t * b, (t + 1) * b)
+        X[rows, (t + 1) * b:] = -(X[rows, rows] @ U[t]) @ X[(t + 1) * b:(t + 2) * b, (t + 1) * b:]
     return X
 
 
