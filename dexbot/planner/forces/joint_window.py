@@ -682,20 +682,18 @@ def solve(P: JointWindowProblem, solver: str = "daqp", start: Vec | None = None
     else:
         x, ok, status = _solve_conic(M, solver)
     eq = M["lba"] == M["uba"]
-    if not (np.all(np.isfinite(x))
+    if not (np.isfinite(x).all()
             and float(np.max(np.abs((M["a"] @ x)[eq] - M["lba"][eq]), initial=0.0)) <= EXACT_TOL):
         x = polish(M, x)
     m, n, J, n_obj = P.F.shape[0], P.n, len(P.joints), P.R.shape[0]
     per = 4 * m + JOINT_VARIABLES * J
-    X = x.reshape(n, per)
-    lam = np.clip(X[:, :4 * m].reshape(n, m, 4).transpose(1, 0, 2), 0.0, None)
-    f_world = np.einsum("ctij,ctj->cti", RF, lam)
-    W = X[:, 4 * m:].reshape(n, J, JOINT_VARIABLES).transpose(1, 0, 2)
-    wrench = np.concatenate([W[:, :, :3], np.einsum("jtik,jtk->jti", axes, W[:, :, 3:])],
-                            axis=2)
-    xc = np.concatenate([lam.transpose(1, 0, 2).reshape(n, 4 * m),
-                         W.transpose(1, 0, 2).reshape(n, J * JOINT_VARIABLES)], axis=1).ravel()
-    rows = (M["a"] @ xc).reshape(n, -1)
+    Xc = x.reshape(n, per).copy()  # x with λ clipped at 0 (the forces applied)
+    np.maximum(Xc[:, :4 * m], 0.0, out=Xc[:, :4 * m])
+    lam = Xc[:, :4 * m].reshape(n, m, 4).transpose(1, 0, 2).copy()
+    f_world = (RF @ lam[:, :, :, None])[:, :, :, 0]
+    W = x.reshape(n, per)[:, 4 * m:].reshape(n, J, JOINT_VARIABLES).transpose(1, 0, 2)
+    wrench = np.concatenate([W[:, :, :3], (axes @ W[:, :, 3:, None])[:, :, :, 0]], axis=2)
+    rows = (M["a"] @ Xc.ravel()).reshape(n, -1)
     balance = rows[:, :6 * n_obj].reshape(n, n_obj, 6) - P.b.transpose(1, 0, 2)
     residual = np.abs(balance).max(axis=2).T
     scale = 1.0 + float(np.max(np.abs(P.b)))
