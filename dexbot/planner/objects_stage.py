@@ -348,7 +348,8 @@ class ObjectsForceStage:
                 self._raise_infeasible(k, contacts, res, f" after adding "
                                        f"{[c.id for c in added]}, which the LP found feasible")
         n, m = self.n, len(contacts)
-        B = P.bases_world()[:m]  # (m, n, 3, 4) the hand contacts' bases in world
+        # (m, n, 3, 4) the hand contacts' bases in world (the solve's, else made here)
+        B = (P.bases_world() if res.bases_world is None else res.bases_world)[:m]
         lam = res.lam[:m]
         # sliding: on the cone; static: the pyramid's share from λ (`pyramid_ratios`)
         ratio = np.where(P.static[:m] > 0.5,

@@ -152,7 +152,8 @@ class JointWindowResult:
     child (J, n, 6) [force N, torque N·m, world, at the joint point], the friction torque τ_f
     (J, n) [N·m], the largest Newton–Euler residual per object and frame (n_obj, n) and the
     solver's status; x the solution vector (frame-major, as `assemble`), a warm start for the
-    next window."""
+    next window; bases_world the problem's `bases_world()` (m, n, 3, 4) the forces are made
+    from."""
 
     success: bool
     lam: Vec
@@ -162,6 +163,7 @@ class JointWindowResult:
     residual: Vec
     status: str
     x: Vec | None = None
+    bases_world: Vec | None = None
 
 
 def _torque_axes(a_w: Vec) -> Vec:
@@ -701,7 +703,8 @@ def solve(P: JointWindowProblem, solver: str = "daqp", start: Vec | None = None
     if P.spring is not None:  # the half-body row, the frame's last
         ok = ok and float(np.max(np.abs(rows[:, -1] - P.spring.rhs))) <= ACCEPT_RTOL * (
             1.0 + float(np.max(np.abs(P.spring.rhs))))
-    return JointWindowResult(ok, lam, f_world, wrench, W[:, :, 5].copy(), residual, status, x)
+    return JointWindowResult(ok, lam, f_world, wrench, W[:, :, 5].copy(), residual, status, x,
+                             RF)
 
 
 def shifted_start(x: Vec, n: int, shift: int) -> Vec:
