@@ -52,3 +52,33 @@ def test_unchained_joint_maps_invert_by_blocks():
     C[:, :6, 6:] = rng.normal(size=(n, 6, 6))  # a chain: joint 2's parent is joint 1's child
     np.testing.assert_allclose(joint_window._joint_map_inverse(C, chained=True) @ C,
                                np.broadcast_to(np.eye(12), C.shape), rtol=0, atol=1e-12)
+
+
+def test_assembly_indices_address_each_block():
+    """`_assembly_indices` and `_joint_indices` against (row, column) pairs counted out by
+    loops: λ of contact c at frame t is variable t·per + 4c + i, its object o's rows are
+    t·rows + 6o + r, its grip row t·rows + grip + c."""
+    m, n, per, rows, obj, grip = 3, 4, 18, 17, (0, 1, 1), 12
+    nx = n * per
+    diag, off, off_t, contact, grip_at = joint_window._assembly_indices(m, n, per, rows, obj,
+                                                                        grip)
+    for t in range(n):
+        for c in range(m):
+            for i in range(4):
+                for j in range(4):
+                    assert diag[t, c, i, j] == (t * per + 4 * c + i) * nx + t * per + 4 * c + j
+                    if t + 1 < n:
+                        assert off[t, c, i, j] == ((t * per + 4 * c + i) * nx
+                                                   + (t + 1) * per + 4 * c + j)
+                        assert off_t[t, c, i, j] == ((t + 1) * per + 4 * c + j) * nx + (
+                            t * per + 4 * c + i)
+                for r in range(6):
+                    assert contact[t, c, r, i] == ((t * rows + 6 * obj[c] + r) * nx
+                                                   + t * per + 4 * c + i)
+                assert grip_at[t, c, i] == (t * rows + grip + c) * nx + t * per + 4 * c + i
+    in_child, in_parent = joint_window._joint_indices(n, per, rows, 12, 1, 0)
+    for t in range(n):
+        for r in range(6):
+            for k in range(6):
+                assert in_child[t, r, k] == (t * rows + 6 + r) * nx + t * per + 12 + k
+                assert in_parent[t, r, k] == (t * rows + r) * nx + t * per + 12 + k

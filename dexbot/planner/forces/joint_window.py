@@ -217,6 +217,42 @@ def _joint_maps(P: JointWindowProblem, axes: Vec) -> tuple[Vec, Vec]:
     return child, parent
 
 
+@functools.lru_cache(maxsize=64)
+def _assembly_indices(m: int, n: int, per: int, rows: int, obj: tuple[int, ...],
+                      grip_row: int) -> tuple[NDArray[np.intp], ...]:
+    """Flat indices of `assemble`'s blocks for m contacts on objects `obj`, n frames, `per`
+    variables and `rows` rows a frame (grip rows from `grip_row`): in H (n·per)², Eq. 3's
+    diagonal blocks (n, m, 4, 4), the blocks of frames (t, t + 1) (n − 1, m, 4, 4) and their
+    transposes (element [t, c, i, j] at H[(t + 1, c, j), (t, c, i)]); in A, each contact's
+    columns in its object's six rows (n, m, 6, 4) and in its grip row (n, m, 4)."""
+    nx = n * per
+    t = np.arange(n)[:, None, None, None]
+    c = np.arange(m)[None, :, None, None]
+    i = np.arange(4)[None, None, :, None]
+    j = np.arange(4)[None, None, None, :]
+    col = t * per + 4 * c  # a contact's first λ
+    diag = (col + i) * nx + col + j
+    off = (col[:-1] + i) * nx + col[1:] + j
+    off_t = (col[1:] + j) * nx + col[:-1] + i
+    r6 = np.arange(6)[None, None, :, None]
+    o = np.asarray(obj, dtype=np.intp)[None, :, None, None]
+    contact = (t * rows + 6 * o + r6) * nx + col + j
+    grip = ((t * rows + grip_row + c) * nx + col + j)[:, :, 0, :]
+    return diag, off, off_t, contact, grip
+
+
+@functools.lru_cache(maxsize=64)
+def _joint_indices(n: int, per: int, rows: int, first: int, child: int, parent: int
+                   ) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
+    """Flat indices into `assemble`'s A (n·rows × n·per) of a joint's six variables (from
+    `first` within a frame) in its child's and in its parent's six rows, (n, 6, 6) each."""
+    t = np.arange(n)[:, None, None]
+    r6, k6 = np.arange(6)[None, :, None], np.arange(6)[None, None, :]
+    col = t * per + first + k6
+    return ((t * rows + 6 * child + r6) * (n * per) + col,
+            (t * rows + 6 * parent + r6) * (n * per) + col)
+
+
 def assemble(P: JointWindowProblem, axes: Vec | None = None, RF: Vec | None = None
              ) -> dict[str, Vec]:
     """Dense H, g, A, lba, uba, lbx, ubx of the window (variables frame-major: each frame's
@@ -243,30 +279,29 @@ def assemble(P: JointWindowProblem, axes: Vec | None = None, RF: Vec | None = No
     # frame: H4[t, variable, t', variable'])
     H = np.zeros((nx, nx))
     g = np.zeros(nx)
-    H4, g2 = H.reshape(n, per, n, per), g.reshape(n, per)
+    g2 = g.reshape(n, per)
     twice = np.where(tt < n - 1, 4.0, 2.0)[:, None, None, None]
     FF = P.F.transpose(1, 0, 2, 3)  # (n, m, 3, 4)
-    cc = np.arange(m)
-    at, ac = tt[:, None], cc[None, :]  # every (frame, contact) at once
-    # the λ block, H[t, c, i, t', c', i']: a view of H (splitting a frame's λ axis into
-    # (contact, edge) needs no copy)
-    Hl = H4[:, :4 * m, :, :4 * m].reshape(n, m, 4, n, m, 4)
+    # the λ blocks by flat indices into H (`_assembly_indices`)
+    nt, ns = P.n_torque, int(P.spring is not None)
+    rows = 6 * n_obj + m + nt + ns
+    at_diag, at_off, at_off_t, at_contact, at_grip = _assembly_indices(
+        m, n, per, rows, tuple(P.obj.tolist()), 6 * n_obj)
+    Hflat = H.reshape(-1)
     FtF = FF.transpose(0, 1, 3, 2) @ FF  # (n, m, 4, 4)
     off = -2.0 * (FF[:-1].transpose(0, 1, 3, 2) @ FF[1:])
-    Hl[at[:-1], ac, :, at[1:], ac, :] = off
-    Hl[at[1:], ac, :, at[:-1], ac, :] = off.transpose(0, 1, 3, 2)
+    Hflat[at_off] = off
+    Hflat[at_off_t] = off
     g2[0, :4 * m] = (-2.0 * (P.F[:, 0].transpose(0, 2, 1) @ P.f_prev[:, :, None])).ravel()
     st = P.static.T[:, :, None, None]  # (n, m, 1, 1)
     diag = twice * FtF
     diag += 2 * (st * _REG_STATIC + ((1 - st) * REGULARISATION)
                  * (np.eye(4) * (1 - P.free.transpose(1, 0, 2))[:, :, None, :]))
-    Hl[at, ac, :, at, ac, :] = diag  # Eq. 3's diagonal blocks and the regularisers
+    Hflat[at_diag] = diag  # Eq. 3's diagonal blocks and the regularisers
     if J:  # ρ‖w_J‖²: the joint variables' diagonal (zero until here)
         d = (tt[:, None] * per + np.arange(4 * m, per)).ravel()
-        H.reshape(-1)[d * (nx + 1)] = 2 * REGULARISATION
+        Hflat[d * (nx + 1)] = 2 * REGULARISATION
     # rows: per frame, 6 per object, then one grip row per contact, then the torque caps
-    nt, ns = P.n_torque, int(P.spring is not None)
-    rows = 6 * n_obj + m + nt + ns
     A = np.zeros((n * rows, nx))
     lba = np.zeros(n * rows)
     uba = np.zeros(n * rows)
@@ -280,11 +315,9 @@ def assemble(P: JointWindowProblem, axes: Vec | None = None, RF: Vec | None = No
     GF[:, :, 3] = r1 * RF[:, :, 2] - r2 * RF[:, :, 1]
     GF[:, :, 4] = r2 * RF[:, :, 0] - r0 * RF[:, :, 2]
     GF[:, :, 5] = r0 * RF[:, :, 1] - r1 * RF[:, :, 0]
-    obj_rows = (6 * P.obj[:, None] + np.arange(6))[None, :, :, None]  # (1, m, 6, 1)
-    lam_cols = (4 * cc[:, None] + np.arange(4))[None, :, None, :]  # (1, m, 1, 4)
-    att = tt[:, None, None, None]
-    A4[att, obj_rows, att, lam_cols] = GF.transpose(1, 0, 2, 3)  # every (frame, contact)
-    A4[att, (6 * n_obj + cc)[None, :, None, None], att, lam_cols] = 1.0  # the grip rows
+    Aflat = A.reshape(-1)
+    Aflat[at_contact] = GF.transpose(1, 0, 2, 3)  # every (frame, contact)
+    Aflat[at_grip] = 1.0  # the grip rows
     grips = slice(6 * n_obj, 6 * n_obj + m)
     lba2[:, grips] = np.where(np.any(P.free > 0.5, axis=2), P.fmin, 0.0).T
     uba2[:, grips] = P.fmax
@@ -308,9 +341,11 @@ def assemble(P: JointWindowProblem, axes: Vec | None = None, RF: Vec | None = No
             if sp.joint[j]:
                 A4[tt, rows - 1, tt, wj(j).start:wj(j).start + 3] = sp.joint[j] * sp.axis
         lba2[:, rows - 1] = uba2[:, rows - 1] = sp.rhs
-    for j, jt in enumerate(P.joints):
-        A4[tt, 6 * jt.child:6 * jt.child + 6, tt, wj(j)] += child[j]
-        A4[tt, 6 * jt.parent:6 * jt.parent + 6, tt, wj(j)] += parent[j]
+    for j, jt in enumerate(P.joints):  # joint j's columns in its child's and parent's rows
+        in_child, in_parent = _joint_indices(n, per, rows, 4 * m + JOINT_VARIABLES * j,
+                                             jt.child, jt.parent)
+        Aflat[in_child] += child[j]
+        Aflat[in_parent] += parent[j]
     for o in range(n_obj):
         lba2[:, 6 * o:6 * o + 6] = P.b[o]
         uba2[:, 6 * o:6 * o + 6] = P.b[o]
