@@ -37,12 +37,11 @@ from dataclasses import dataclass
 import casadi as cs
 import numpy as np
 from numpy.typing import NDArray
-from scipy.linalg.lapack import dpotrf, dtrtri, dtrtrs
+from scipy.linalg.lapack import dpotrf, dtrtri
 
 from dexbot.planner.forces.assembly import NULL_VECTOR, REGULARISATION
 from dexbot.planner.forces.problem import ACCEPT_RTOL
 from dexbot.planner.friction import tangent_frame
-from dexbot.planner.newton_euler import skew
 
 Vec = NDArray[np.float64]
 
@@ -153,7 +152,8 @@ class JointWindowResult:
     child (J, n, 6) [force N, torque N·m, world, at the joint point], the friction torque τ_f
     (J, n) [N·m], the largest Newton–Euler residual per object and frame (n_obj, n) and the
     solver's status; x the solution vector (frame-major, as `assemble`), a warm start for the
-    next window."""
+    next window; bases_world the problem's `bases_world()` (m, n, 3, 4) the forces are made
+    from."""
 
     success: bool
     lam: Vec
@@ -163,6 +163,7 @@ class JointWindowResult:
     residual: Vec
     status: str
     x: Vec | None = None
+    bases_world: Vec | None = None
 
 
 def _torque_axes(a_w: Vec) -> Vec:
@@ -206,10 +207,50 @@ def _joint_maps(P: JointWindowProblem, axes: Vec) -> tuple[Vec, Vec]:
     for j, jt in enumerate(P.joints):
         x = P.c[jt.parent] + P.R[jt.parent] @ jt.point_m  # (n, 3) joint points
         for out, o, sign in ((child, jt.child, 1.0), (parent, jt.parent, -1.0)):
-            out[j, :, :3, :3] = sign * np.eye(3)
-            out[j, :, 3:, 3:] = sign * axes[j]
-            out[j, :, 3:, :3] = sign * skew(x - P.c[o])  # every frame at once
+            blk = out[j]
+            blk[:, 0, 0] = blk[:, 1, 1] = blk[:, 2, 2] = sign
+            blk[:, 3:, 3:] = axes[j] if sign > 0 else -axes[j]
+            d = x - P.c[o] if sign > 0 else P.c[o] - x  # sign · (x_J − c_o), every frame
+            blk[:, 3, 1], blk[:, 3, 2] = -d[:, 2], d[:, 1]  # [sign · (x_J − c_o)]×
+            blk[:, 4, 0], blk[:, 4, 2] = d[:, 2], -d[:, 0]
+            blk[:, 5, 0], blk[:, 5, 1] = -d[:, 1], d[:, 0]
     return child, parent
+
+
+@functools.lru_cache(maxsize=64)
+def _assembly_indices(m: int, n: int, per: int, rows: int, obj: tuple[int, ...],
+                      grip_row: int) -> tuple[NDArray[np.intp], ...]:
+    """Flat indices of `assemble`'s blocks for m contacts on objects `obj`, n frames, `per`
+    variables and `rows` rows a frame (grip rows from `grip_row`): in H (n·per)², Eq. 3's
+    diagonal blocks (n, m, 4, 4), the blocks of frames (t, t + 1) (n − 1, m, 4, 4) and their
+    transposes (element [t, c, i, j] at H[(t + 1, c, j), (t, c, i)]); in A, each contact's
+    columns in its object's six rows (n, m, 6, 4) and in its grip row (n, m, 4)."""
+    nx = n * per
+    t = np.arange(n)[:, None, None, None]
+    c = np.arange(m)[None, :, None, None]
+    i = np.arange(4)[None, None, :, None]
+    j = np.arange(4)[None, None, None, :]
+    col = t * per + 4 * c  # a contact's first λ
+    diag = (col + i) * nx + col + j
+    off = (col[:-1] + i) * nx + col[1:] + j
+    off_t = (col[1:] + j) * nx + col[:-1] + i
+    r6 = np.arange(6)[None, None, :, None]
+    o = np.asarray(obj, dtype=np.intp)[None, :, None, None]
+    contact = (t * rows + 6 * o + r6) * nx + col + j
+    grip = ((t * rows + grip_row + c) * nx + col + j)[:, :, 0, :]
+    return diag, off, off_t, contact, grip
+
+
+@functools.lru_cache(maxsize=64)
+def _joint_indices(n: int, per: int, rows: int, first: int, child: int, parent: int
+                   ) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
+    """Flat indices into `assemble`'s A (n·rows × n·per) of a joint's six variables (from
+    `first` within a frame) in its child's and in its parent's six rows, (n, 6, 6) each."""
+    t = np.arange(n)[:, None, None]
+    r6, k6 = np.arange(6)[None, :, None], np.arange(6)[None, None, :]
+    col = t * per + first + k6
+    return ((t * rows + 6 * child + r6) * (n * per) + col,
+            (t * rows + 6 * parent + r6) * (n * per) + col)
 
 
 def assemble(P: JointWindowProblem, axes: Vec | None = None, RF: Vec | None = None
@@ -238,28 +279,29 @@ def assemble(P: JointWindowProblem, axes: Vec | None = None, RF: Vec | None = No
     # frame: H4[t, variable, t', variable'])
     H = np.zeros((nx, nx))
     g = np.zeros(nx)
-    H4, g2 = H.reshape(n, per, n, per), g.reshape(n, per)
+    g2 = g.reshape(n, per)
     twice = np.where(tt < n - 1, 4.0, 2.0)[:, None, None, None]
     FF = P.F.transpose(1, 0, 2, 3)  # (n, m, 3, 4)
-    cc = np.arange(m)
-    at, ac = tt[:, None], cc[None, :]  # every (frame, contact) at once
-    # the λ block, H[t, c, i, t', c', i']: a view of H (splitting a frame's λ axis into
-    # (contact, edge) needs no copy)
-    Hl = H4[:, :4 * m, :, :4 * m].reshape(n, m, 4, n, m, 4)
-    Hl[at, ac, :, at, ac, :] = twice * np.einsum("tcki,tckj->tcij", FF, FF)
-    off = -2.0 * np.einsum("tcki,tckj->tcij", FF[:-1], FF[1:])
-    Hl[at[:-1], ac, :, at[1:], ac, :] = off
-    Hl[at[1:], ac, :, at[:-1], ac, :] = off.transpose(0, 1, 3, 2)
-    g2[0, :4 * m] = (-2.0 * (P.F[:, 0].transpose(0, 2, 1) @ P.f_prev[:, :, None])).ravel()
-    reg_static = _REG_STATIC
-    st = P.static.T[:, :, None, None]  # (n, m, 1, 1)
-    Hl[at, ac, :, at, ac, :] += 2 * (st * reg_static + ((1 - st) * REGULARISATION)
-                                     * (np.eye(4) * (1 - P.free.transpose(1, 0, 2))[:, :, None, :]))
-    for j in range(J):
-        H4[tt, wj(j), tt, wj(j)] += 2 * REGULARISATION * np.eye(JOINT_VARIABLES)
-    # rows: per frame, 6 per object, then one grip row per contact, then the torque caps
+    # the λ blocks by flat indices into H (`_assembly_indices`)
     nt, ns = P.n_torque, int(P.spring is not None)
     rows = 6 * n_obj + m + nt + ns
+    at_diag, at_off, at_off_t, at_contact, at_grip = _assembly_indices(
+        m, n, per, rows, tuple(P.obj.tolist()), 6 * n_obj)
+    Hflat = H.reshape(-1)
+    FtF = FF.transpose(0, 1, 3, 2) @ FF  # (n, m, 4, 4)
+    off = -2.0 * (FF[:-1].transpose(0, 1, 3, 2) @ FF[1:])
+    Hflat[at_off] = off
+    Hflat[at_off_t] = off
+    g2[0, :4 * m] = (-2.0 * (P.F[:, 0].transpose(0, 2, 1) @ P.f_prev[:, :, None])).ravel()
+    st = P.static.T[:, :, None, None]  # (n, m, 1, 1)
+    diag = twice * FtF
+    diag += 2 * (st * _REG_STATIC + ((1 - st) * REGULARISATION)
+                 * (np.eye(4) * (1 - P.free.transpose(1, 0, 2))[:, :, None, :]))
+    Hflat[at_diag] = diag  # Eq. 3's diagonal blocks and the regularisers
+    if J:  # ρ‖w_J‖²: the joint variables' diagonal (zero until here)
+        d = (tt[:, None] * per + np.arange(4 * m, per)).ravel()
+        Hflat[d * (nx + 1)] = 2 * REGULARISATION
+    # rows: per frame, 6 per object, then one grip row per contact, then the torque caps
     A = np.zeros((n * rows, nx))
     lba = np.zeros(n * rows)
     uba = np.zeros(n * rows)
@@ -273,11 +315,9 @@ def assemble(P: JointWindowProblem, axes: Vec | None = None, RF: Vec | None = No
     GF[:, :, 3] = r1 * RF[:, :, 2] - r2 * RF[:, :, 1]
     GF[:, :, 4] = r2 * RF[:, :, 0] - r0 * RF[:, :, 2]
     GF[:, :, 5] = r0 * RF[:, :, 1] - r1 * RF[:, :, 0]
-    obj_rows = (6 * P.obj[:, None] + np.arange(6))[None, :, :, None]  # (1, m, 6, 1)
-    lam_cols = (4 * cc[:, None] + np.arange(4))[None, :, None, :]  # (1, m, 1, 4)
-    att = tt[:, None, None, None]
-    A4[att, obj_rows, att, lam_cols] = GF.transpose(1, 0, 2, 3)  # every (frame, contact)
-    A4[att, (6 * n_obj + cc)[None, :, None, None], att, lam_cols] = 1.0  # the grip rows
+    Aflat = A.reshape(-1)
+    Aflat[at_contact] = GF.transpose(1, 0, 2, 3)  # every (frame, contact)
+    Aflat[at_grip] = 1.0  # the grip rows
     grips = slice(6 * n_obj, 6 * n_obj + m)
     lba2[:, grips] = np.where(np.any(P.free > 0.5, axis=2), P.fmin, 0.0).T
     uba2[:, grips] = P.fmax
@@ -301,9 +341,11 @@ def assemble(P: JointWindowProblem, axes: Vec | None = None, RF: Vec | None = No
             if sp.joint[j]:
                 A4[tt, rows - 1, tt, wj(j).start:wj(j).start + 3] = sp.joint[j] * sp.axis
         lba2[:, rows - 1] = uba2[:, rows - 1] = sp.rhs
-    for j, jt in enumerate(P.joints):
-        A4[tt, 6 * jt.child:6 * jt.child + 6, tt, wj(j)] += child[j]
-        A4[tt, 6 * jt.parent:6 * jt.parent + 6, tt, wj(j)] += parent[j]
+    for j, jt in enumerate(P.joints):  # joint j's columns in its child's and parent's rows
+        in_child, in_parent = _joint_indices(n, per, rows, 4 * m + JOINT_VARIABLES * j,
+                                             jt.child, jt.parent)
+        Aflat[in_child] += child[j]
+        Aflat[in_parent] += parent[j]
     for o in range(n_obj):
         lba2[:, 6 * o:6 * o + 6] = P.b[o]
         uba2[:, 6 * o:6 * o + 6] = P.b[o]
@@ -382,6 +424,7 @@ class _Reduction:
     lam: NDArray[np.int64]  # indices of λ in x
     W: Vec  # (n, nw, nλ per frame)
     w0: Vec  # (n, nw)
+    frame_rows: int  # the reduced rows per frame before the bounded joint variables' rows
 
     def full(self, y: Vec) -> Vec:
         n, nw, nl = self.W.shape
@@ -404,6 +447,23 @@ def _reduction_indices(m: int, n: int, n_obj: int, children: tuple[int, ...], ex
     lam = (np.arange(n)[:, None] * per + np.arange(4 * m)).ravel()
     child = np.concatenate([6 * c + np.arange(6) for c in children])
     return lam, child, np.setdiff1d(np.arange(rows), child)
+
+
+def _joint_map_inverse(C: Vec, chained: bool) -> Vec:
+    """(n, 6J, 6J) C_t⁻¹ of `reduce_joints`' per-frame maps C_t. Without a chain (no joint's
+    parent is another's child) C_t is block diagonal, each joint's block [I 0; S Q] (`_joint_maps`:
+    S = [x_J − c]×, Q the orthonormal torque axes), so C_t⁻¹ is [I 0; −QᵀS Qᵀ] block by
+    block; a chain's block-triangular C_t by LU (`np.linalg.inv`)."""
+    if chained:
+        return np.asarray(np.linalg.inv(C), dtype=np.float64)
+    Ci = np.zeros_like(C)
+    for s in range(0, C.shape[1], JOINT_VARIABLES):
+        f, tq = slice(s, s + 3), slice(s + 3, s + JOINT_VARIABLES)
+        Qt = C[:, tq, tq].transpose(0, 2, 1)
+        Ci[:, f, f] = np.eye(3)
+        Ci[:, tq, f] = -(Qt @ C[:, tq, f])
+        Ci[:, tq, tq] = Qt
+    return Ci
 
 
 def reduce_joints(P: JointWindowProblem, M: dict[str, Vec]) -> _Reduction | None:
@@ -433,7 +493,7 @@ def reduce_joints(P: JointWindowProblem, M: dict[str, Vec]) -> _Reduction | None
     Ab = A.reshape(n, rows, n, per)[tt, :, tt, :]  # (n, rows, per): each frame's block
     lba2, uba2 = M["lba"].reshape(n, rows), M["uba"].reshape(n, rows)
     C, G = Ab[:, child, nl:], Ab[:, child, :nl]  # (n, nw, nw), (n, nw, nl)
-    Ci = np.linalg.inv(C)
+    Ci = _joint_map_inverse(C, any(jt.parent in children for jt in P.joints))
     W = -(Ci @ G)  # w_t = W_t λ_t + w0_t
     w0 = (Ci @ lba2[:, child, None])[:, :, 0]
     H4 = H.reshape(n, per, n, per)
@@ -458,7 +518,7 @@ def reduce_joints(P: JointWindowProblem, M: dict[str, Vec]) -> _Reduction | None
     uba = np.concatenate([(uba2[:, other] - shift).ravel(), ubw[tb, ib] - w0[tb, ib]])
     reduced = {"h": Hr, "g": gr, "a": Ar, "lba": lba, "uba": uba,
                "lbx": M["lbx"][lam], "ubx": M["ubx"][lam]}
-    return _Reduction(reduced, lam, W, w0)
+    return _Reduction(reduced, lam, W, w0, ro)
 
 
 LDP_WARM_TOL = 1e-12
@@ -472,14 +532,14 @@ _LDP_MODELS = threading.local()
 """Per thread: (variables, rows) -> the `daqp.Model` of `_solve_ldp` (its workspace)."""
 
 
-def _solve_daqp(M: dict[str, Vec], start: Vec | None = None, block: int | None = None
-                ) -> tuple[Vec, bool, str]:
+def _solve_daqp(M: dict[str, Vec], start: Vec | None = None, block: int | None = None,
+                frame_rows: int | None = None) -> tuple[Vec, bool, str]:
     """DAQP through its own Python interface (the λ fixed at zero removed), `start` (full
     length) its primal warm start (the initial active set: the constraints active there).
     First in its least-distance form with H factorised here (`_solve_ldp`); where that fails
     (H not positive definite to LAPACK, or DAQP's exit flag not 1) the dense form, where
     DAQP factorises H itself, as `window_qp.DaqpWindowQP` does below its least-distance
-    size."""
+    size. `block`, `frame_rows`: `_solve_ldp`'s structure, used where no λ is removed."""
     import daqp
 
     from dexbot.planner.forces.window_qp import DAQP_EQUALITY, DAQP_INF, DAQP_OPTIONS
@@ -496,7 +556,8 @@ def _solve_daqp(M: dict[str, Vec], start: Vec | None = None, block: int | None =
     x0 = (None if start is None or start.size != lbx.size or not np.all(np.isfinite(start))
           else np.ascontiguousarray(start[keep]))
     x = np.zeros(len(lbx))
-    y = _solve_ldp(H, g, A, bu, bl, sense, x0, block if every else None)
+    y = (_solve_ldp(H, g, A, bu, bl, sense, x0, block, frame_rows) if every
+         else _solve_ldp(H, g, A, bu, bl, sense, x0))
     if y is not None:
         x[keep] = y
         return x, True, "daqp exit flag 1 (least-distance form)"
@@ -507,60 +568,67 @@ def _solve_daqp(M: dict[str, Vec], start: Vec | None = None, block: int | None =
     return x, flag == 1, f"daqp exit flag {flag}"
 
 
-def _block_tridiagonal_inverse_factor(H: Vec, b: int) -> Vec | None:
+def _block_tridiagonal_inverse_factor(H: Vec, b: int, banded: bool = False) -> Vec | None:
     """R⁻¹ (upper triangular) of H = RᵀR for H block tridiagonal in b × b blocks (the reduced
     joint window: Eq. 3 couples consecutive frames only), by blocks: R is upper block
     bidiagonal, D_t = chol(H_tt − U_{t−1}ᵀU_{t−1}), U_t = D_t⁻ᵀ H_{t,t+1}, and R⁻¹ block row
     by block row from the last, X_tt = D_t⁻¹, X_{t,s} = −D_t⁻¹ U_t X_{t+1,s} (a third of
     the dense factorisation's and inversion's work). None if H has entries outside the
-    block band (then the dense factorisation decides) or is not positive definite."""
+    block band (then the dense factorisation decides; `banded`: the caller built H on the
+    band, the check is skipped) or is not positive definite."""
     nx = H.shape[0]
     if b <= 0 or nx % b or nx == b:
         return None
     n = nx // b
     H4 = H.reshape(n, b, n, b)
-    tt = np.arange(n)
-    band = np.count_nonzero(H4[tt, :, tt, :]) + 2 * np.count_nonzero(H4[tt[:-1], :, tt[1:], :])
-    if band != np.count_nonzero(H):
-        return None
-    D, U = [], []
+    if not banded:
+        tt = np.arange(n)
+        band = (np.count_nonzero(H4[tt, :, tt, :])
+                + 2 * np.count_nonzero(H4[tt[:-1], :, tt[1:], :]))
+        if band != np.count_nonzero(H):
+            return None
+    X = np.zeros((nx, nx))
+    U = []
     S = H4[0, :, 0, :]
-    for t in range(n):
+    for t in range(n):  # D_t⁻¹ on X's diagonal, U_t = D_t⁻ᵀ H_{t,t+1} by that inverse
         Dt, info = dpotrf(S, lower=0, clean=1)
         if info != 0:
             return None
-        D.append(Dt)
-        if t + 1 < n:
-            Ut, info = dtrtrs(Dt, H4[t, :, t + 1, :], lower=0, trans=1)
-            U.append(Ut)
-            S = H4[t + 1, :, t + 1, :] - Ut.T @ Ut
-    X = np.zeros((nx, nx))
-    for t in range(n - 1, -1, -1):
-        Dinv, info = dtrtri(D[t], lower=0)
+        rows = slice(t * b, (t + 1) * b)
+        X[rows, rows], info = dtrtri(Dt, lower=0)
         if info != 0:
             return None
-        rows = slice(t * b, (t + 1) * b)
-        X[rows, rows] = Dinv
         if t + 1 < n:
-            X[rows, (t + 1) * b:] = -(Dinv @ U[t]) @ X[(t + 1) * b:(t + 2) * b, (t + 1) * b:]
+            Ut = X[rows, rows].T @ H4[t, :, t + 1, :]
+            U.append(Ut)
+            S = H4[t + 1, :, t + 1, :] - Ut.T @ Ut
+    for t in range(n - 2, -1, -1):
+        rows = slice(t * b, (t + 1) * b)
+        X[rows, (t + 1) * b:] = -(X[rows, rows] @ U[t]) @ X[(t + 1) * b:(t + 2) * b, (t + 1) * b:]
     return X
 
 
 def _solve_ldp(H: Vec, g: Vec, A: Vec, bu: Vec, bl: Vec, sense: NDArray[np.intc],
-               start: Vec | None, block: int | None = None) -> Vec | None:
+               start: Vec | None, block: int | None = None, frame_rows: int | None = None
+               ) -> Vec | None:
     """min ½xᵀHx + gᵀx, bl ≤ [x; Ax] ≤ bu (`sense` as DAQP's) by DAQP in its least-distance
     form, z = Rx with H = RᵀR (R from LAPACK): min ½‖z‖² + (R⁻ᵀg)ᵀz subject to the bounds
     on [R⁻¹; AR⁻¹]z, the problem DAQP itself builds from a dense H, with its Cholesky
     factor, R⁻¹ and AR⁻¹ from LAPACK and BLAS instead of its own loops (bottle_twist's
     144 × 144 window: about half of DAQP's time), and the working set started at the
     constraints active at `start` (within `LDP_WARM_TOL`, as DAQP's `primal_start`). The
-    `daqp.Model` is kept per size and thread. None if H is not positive definite or DAQP
-    does not report an optimum."""
+    `daqp.Model` is kept per size and thread. `frame_rows` (with `block`, from
+    `reduce_joints`): H is block tridiagonal by construction and A's first n·frame_rows rows
+    are block diagonal by frame (frame t's rows touch frame t's `block` variables only), so
+    their AR⁻¹ is taken block by block (R⁻¹ is block upper triangular: a seventh of the
+    dense product's work). None if H is not positive definite or DAQP does not report an
+    optimum."""
     import daqp
 
     from dexbot.planner.forces.window_qp import DAQP_ACTIVE, DAQP_LOWER, DAQP_OPTIONS
 
-    R_inv = None if block is None else _block_tridiagonal_inverse_factor(H, block)
+    R_inv = (None if block is None
+             else _block_tridiagonal_inverse_factor(H, block, banded=frame_rows is not None))
     if R_inv is None:
         R, info = dpotrf(H, lower=0, clean=1)
         if info != 0:
@@ -571,7 +639,16 @@ def _solve_ldp(H: Vec, g: Vec, A: Vec, bu: Vec, bl: Vec, sense: NDArray[np.intc]
     nx, na = H.shape[0], A.shape[0]
     L = np.empty((nx + na, nx))
     L[:nx] = R_inv
-    np.matmul(A, R_inv, out=L[nx:])
+    if frame_rows is not None and block is not None and R_inv.shape[0] % block == 0:
+        n, ro = nx // block, frame_rows
+        AR = L[nx:]
+        AR[:n * ro] = 0.0
+        for t in range(n):  # rows of frame t: A_t (ro × block) times R⁻¹'s block row t
+            rows, cols = slice(t * ro, (t + 1) * ro), slice(t * block, (t + 1) * block)
+            np.matmul(A[rows, cols], R_inv[cols, t * block:], out=AR[rows, t * block:])
+        np.matmul(A[n * ro:], R_inv, out=AR[n * ro:])
+    else:
+        np.matmul(A, R_inv, out=L[nx:])
     f = R_inv.T @ g
     if start is not None:
         r = np.concatenate([start, A @ start])
@@ -634,27 +711,26 @@ def solve(P: JointWindowProblem, solver: str = "daqp", start: Vec | None = None
     red = reduce_joints(P, M) if solver == "daqp" else None
     if red is not None:
         y, ok, status = _solve_daqp(red.M, None if start is None or start.size != M["g"].size
-                                    else start[red.lam], 4 * P.F.shape[0])  # λ per frame
+                                    else start[red.lam], 4 * P.F.shape[0],  # λ per frame
+                                    red.frame_rows)
         x = red.full(y)
     elif solver == "daqp":
         x, ok, status = _solve_daqp(M, start)
     else:
         x, ok, status = _solve_conic(M, solver)
     eq = M["lba"] == M["uba"]
-    if not (np.all(np.isfinite(x))
+    if not (np.isfinite(x).all()
             and float(np.max(np.abs((M["a"] @ x)[eq] - M["lba"][eq]), initial=0.0)) <= EXACT_TOL):
         x = polish(M, x)
     m, n, J, n_obj = P.F.shape[0], P.n, len(P.joints), P.R.shape[0]
     per = 4 * m + JOINT_VARIABLES * J
-    X = x.reshape(n, per)
-    lam = np.clip(X[:, :4 * m].reshape(n, m, 4).transpose(1, 0, 2), 0.0, None)
-    f_world = np.einsum("ctij,ctj->cti", RF, lam)
-    W = X[:, 4 * m:].reshape(n, J, JOINT_VARIABLES).transpose(1, 0, 2)
-    wrench = np.concatenate([W[:, :, :3], np.einsum("jtik,jtk->jti", axes, W[:, :, 3:])],
-                            axis=2)
-    xc = np.concatenate([lam.transpose(1, 0, 2).reshape(n, 4 * m),
-                         W.transpose(1, 0, 2).reshape(n, J * JOINT_VARIABLES)], axis=1).ravel()
-    rows = (M["a"] @ xc).reshape(n, -1)
+    Xc = x.reshape(n, per).copy()  # x with λ clipped at 0 (the forces applied)
+    np.maximum(Xc[:, :4 * m], 0.0, out=Xc[:, :4 * m])
+    lam = Xc[:, :4 * m].reshape(n, m, 4).transpose(1, 0, 2).copy()
+    f_world = (RF @ lam[:, :, :, None])[:, :, :, 0]
+    W = x.reshape(n, per)[:, 4 * m:].reshape(n, J, JOINT_VARIABLES).transpose(1, 0, 2)
+    wrench = np.concatenate([W[:, :, :3], (axes @ W[:, :, 3:, None])[:, :, :, 0]], axis=2)
+    rows = (M["a"] @ Xc.ravel()).reshape(n, -1)
     balance = rows[:, :6 * n_obj].reshape(n, n_obj, 6) - P.b.transpose(1, 0, 2)
     residual = np.abs(balance).max(axis=2).T
     scale = 1.0 + float(np.max(np.abs(P.b)))
@@ -662,7 +738,8 @@ def solve(P: JointWindowProblem, solver: str = "daqp", start: Vec | None = None
     if P.spring is not None:  # the half-body row, the frame's last
         ok = ok and float(np.max(np.abs(rows[:, -1] - P.spring.rhs))) <= ACCEPT_RTOL * (
             1.0 + float(np.max(np.abs(P.spring.rhs))))
-    return JointWindowResult(ok, lam, f_world, wrench, W[:, :, 5].copy(), residual, status, x)
+    return JointWindowResult(ok, lam, f_world, wrench, W[:, :, 5].copy(), residual, status, x,
+                             RF)
 
 
 def shifted_start(x: Vec, n: int, shift: int) -> Vec:
