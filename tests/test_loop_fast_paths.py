@@ -5,12 +5,14 @@ against MuJoCo's signed distance of every pair (no sphere test at all)."""
 from __future__ import annotations
 
 import dataclasses
+import itertools
 
 import mujoco
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from dexbot.planner import hand_collisions
 from dexbot.planner.hand_collisions import HandCollisions
 from dexbot.robot import Hand
 from dexbot.task import load_task
@@ -78,27 +80,41 @@ def _truth(check: HandCollisions) -> np.ndarray:
                      for ga, gb in check._pairs])
 
 
-def test_skipped_checks_never_miss_a_penetration(two_hands):
+@pytest.mark.parametrize("roles,refresh", [(("right", "left"), True),
+                                           (("right", "left", "third"), True),
+                                           (("right", "left"), False)])
+def test_skipped_checks_never_miss_a_penetration(roles, refresh, monkeypatch):
     """Hands walking into each other and apart in small random steps (base and joints), with
-    the clearance bound skipping checks: every frame's result is the full check's (MuJoCo's
-    distance of every pair), penetrations found, and checks skipped on the way."""
-    check = HandCollisions({"right": Hand.load("leap_hand"), "left": Hand.load("leap_hand")})
+    each pair of geoms' bound leaving most pairs unmeasured: every frame's result is the full
+    check's (MuJoCo's distance of every pair), penetrations found, and frames skipped, frames
+    measuring only some pairs and full checks all met on the way (two hands; three, the
+    third walking into the first from the other side; two with no full check after the
+    first, the bounds carried through all four walks, away from the reference and back)."""
+    if not refresh:
+        monkeypatch.setattr(hand_collisions, "FULL_CHECK_PAIRS_MIN", 10**9)
+    check = HandCollisions({r: Hand.load("leap_hand") for r in roles})
     m = check.model
     rng = np.random.default_rng(11)
     bases, q = _random_poses(check, rng, 0.0)
-    far = np.eye(4)
-    far[:3, 3] = (0.0, 0.3, 0.0)
-    bases["left"] = far
+    walk = {"left": 1, "third": -1}
+    for role, side in walk.items():
+        if role in bases:
+            bases[role] = np.eye(4)
+            bases[role][:3, 3] = (0.0, 0.3 * side, 0.0)
     lo = {r: m.jnt_range[[int(np.flatnonzero(m.jnt_qposadr == a)[0]) for a in check._qpos[r]]]
           for r in check.roles}
     hits = 0
     for step in range(400):
         phase = (step // 100) % 2  # in, out, in, out
-        H = bases["left"].copy()
-        H[1, 3] += (-1 if phase == 0 else 1) * rng.uniform(0.0, 0.004)
-        H[:3, 3] += rng.normal(scale=5e-4, size=3)
-        H[:3, :3] = Rotation.from_rotvec(rng.normal(scale=0.01, size=3)).as_matrix() @ H[:3, :3]
-        bases["left"] = H
+        for role, side in walk.items():
+            if role not in bases:
+                continue
+            H = bases[role].copy()
+            H[1, 3] += side * (-1 if phase == 0 else 1) * rng.uniform(0.0, 0.004)
+            H[:3, 3] += rng.normal(scale=5e-4, size=3)
+            H[:3, :3] = (Rotation.from_rotvec(rng.normal(scale=0.01, size=3)).as_matrix()
+                         @ H[:3, :3])
+            bases[role] = H
         for r in check.roles:
             q[r] = np.clip(q[r] + rng.normal(scale=0.01, size=q[r].shape), lo[r][:, 0],
                            lo[r][:, 1])
@@ -107,10 +123,107 @@ def test_skipped_checks_never_miss_a_penetration(two_hands):
         if dist.min() < 0.0:
             hits += 1
             assert hit is not None and hit.depth_m == pytest.approx(-dist.min(), abs=1e-12)
+            ga, gb = check._pairs[int(np.argmin(dist))]
+            assert (hit.link_a, hit.link_b) == (m.body(int(m.geom_bodyid[ga])).name,
+                                                m.body(int(m.geom_bodyid[gb])).name)
         else:
             assert hit is None
     assert hits >= 20
-    assert check.skipped >= 50 and check.checked >= 50
+    assert check.skipped >= 50 and check.partial >= 50
+    assert check.checked >= 5 if refresh else check.checked == 1
+    assert check.skipped + check.partial + check.checked == 400
+
+
+def _geom_points(m: mujoco.MjModel, g: int) -> np.ndarray:
+    """(n, 3) points on geom g in its own frame: a box's corners, a capsule's end caps in 26
+    directions, a mesh's vertices."""
+    t = m.geom_type[g]
+    cube = np.array([c for c in itertools.product((-1.0, 0.0, 1.0), repeat=3) if any(c)])
+    if t == mujoco.mjtGeom.mjGEOM_BOX:
+        return cube[np.all(cube != 0.0, axis=1)] * m.geom_size[g]
+    if t == mujoco.mjtGeom.mjGEOM_CAPSULE:
+        r, half = m.geom_size[g][:2]
+        u = r * cube / np.linalg.norm(cube, axis=1)[:, None]
+        axis = np.array([0.0, 0.0, half])
+        return np.concatenate([u + axis, u - axis])
+    assert t == mujoco.mjtGeom.mjGEOM_MESH, t
+    i = int(m.geom_dataid[g])
+    start, n = int(m.mesh_vertadr[i]), int(m.mesh_vertnum[i])
+    return np.asarray(m.mesh_vert[start:start + n], float)
+
+
+def test_each_geoms_motion_bound_covers_its_points(two_hands):
+    """`_moved` against independent truth: points on every geom (`_geom_points`)
+    placed by MuJoCo at the reference poses and at new ones, turned about its own centre
+    as well as moved: no point moves further than its geom's bound."""
+    check = two_hands
+    m, d = check.model, check.data
+    rng = np.random.default_rng(13)
+    points = {int(g): _geom_points(m, int(g)) for g in check._all}
+    for trial in range(8):
+        bases, q = _random_poses(check, rng, 0.1)
+        check.set_poses(bases, q)
+        check._full_check()  # the reference poses here
+        x0, R0 = d.geom_xpos.copy(), d.geom_xmat.copy()
+        step = (1e-3, 1e-2, 0.1, 1.0)[trial % 4]
+        for role in check.roles:  # a turn of each base, and of every joint
+            H = bases[role].copy()
+            H[:3, :3] = Rotation.from_rotvec(rng.normal(scale=step, size=3)).as_matrix() @ H[:3, :3]
+            bases[role] = H
+            q[role] = q[role] + rng.normal(scale=step, size=q[role].shape)
+        check.set_poses(bases, q)
+        bound = check._moved()
+        for i, g in enumerate(check._all.tolist()):
+            v = points[g]
+            before = x0[g] + v @ R0[g].reshape(3, 3).T
+            after = d.geom_xpos[g] + v @ d.geom_xmat[g].reshape(3, 3).T
+            moved = float(np.max(np.linalg.norm(after - before, axis=1)))
+            assert moved <= bound[i] + 1e-12
+
+
+def test_bounds_hold_when_the_geoms_come_back_towards_the_reference(monkeypatch):
+    """The hands just touching at the reference (the first full check), then one hand moving
+    away and back by a few mm again and again, the joints wandering, no further full check:
+    a measured pair's bound must discount the motion before its measurement too (the pair
+    moved away, then back past where it was measured), so every frame is still the full
+    check's result, penetrations and clear frames both met."""
+    monkeypatch.setattr(hand_collisions, "FULL_CHECK_PAIRS_MIN", 10**9)
+    check = HandCollisions({"right": Hand.load("leap_hand"), "left": Hand.load("leap_hand")})
+    m = check.model
+    rng = np.random.default_rng(5)
+    bases, q = _random_poses(check, rng, 0.0)
+    q["left"] = q["right"].copy()
+
+    def at(y: float) -> dict:
+        H = np.eye(4)
+        H[1, 3] = y
+        return {"right": bases["right"], "left": H}
+
+    lo, hi = 0.0, 0.4  # the base offset at which the hands first touch, by bisection
+    probe = HandCollisions({"right": Hand.load("leap_hand"), "left": Hand.load("leap_hand")})
+    for _ in range(30):
+        mid = 0.5 * (lo + hi)
+        probe.deepest(0, at(mid), q)
+        lo, hi = (mid, hi) if _truth(probe).min() < 0.0 else (lo, mid)
+    touch = hi + 0.002
+    jnt = [int(np.flatnonzero(m.jnt_qposadr == a)[0]) for a in check._qpos["left"]]
+    lim = m.jnt_range[jnt]
+    q0 = {r: v.copy() for r, v in q.items()}
+    hits = clear = 0
+    for step in range(240):
+        y = touch + 0.004 * np.sin(2 * np.pi * step / 24) + rng.normal(scale=3e-4)
+        for r in check.roles:
+            q[r] = np.clip(q0[r] + rng.normal(scale=0.003, size=q[r].shape), lim[:, 0],
+                           lim[:, 1])
+        hit = check.deepest(step, at(y if step else touch), q)
+        dist = _truth(check)
+        if dist.min() < 0.0:
+            hits += 1
+            assert hit is not None and hit.depth_m == pytest.approx(-dist.min(), abs=1e-12)
+        else:
+            clear += 1
+            assert hit is None
+    assert hits >= 20 and clear >= 20 and check.checked == 1 and check.partial >= 100
 
 
 def test_the_book_memoises_each_contacts_normal_without_changing_it():
