@@ -11,6 +11,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pyarrow.parquet as pq
 import pytest
 import yaml
@@ -160,6 +161,33 @@ def test_a_batch_of_two_hands_in_process(tmp_path):
 
     again = run_batch(s, out, progress=False, in_process=True)  # done: nothing runs again
     assert again.skipped == 2 and again.done_now == 0
+
+
+def test_a_second_variant_of_the_same_hands_builds_nothing_and_plans_as_a_fresh_worker():
+    """`VariantRunner` keeps each set of hands' synthesizer caches (one per role) across
+    variants: the second variant of carry_box_two_hands builds no solver, and every variant
+    plans bit for bit what a new runner (new caches, nothing planned before) plans for it."""
+    from dexbot.batch.worker import VariantRunner
+
+    s = carry_sweep({MASS: [0.1, 0.2]}, plan={"frames": 4}, validation={"bus": "inprocess"})
+    refs = hand_references(s)
+    bundles, digest = pack_bundles(refs)
+    variants = s.variants(digest)
+    jobs = jobs_for(s, variants, refs)
+    runner = VariantRunner()
+    first, second = (runner.run(jobs[v.id], bundles) for v in variants)
+    assert first.timing["build_time_s"] > 0.0
+    assert second.timing["build_time_s"] == 0.0 and second.worker_variant == 2
+    caches = runner.multi_caches(bundles)
+    assert set(caches) == {"right", "left"} and caches["right"] is not caches["left"]
+    for v, out in zip(variants, (first, second), strict=True):
+        fresh = VariantRunner().run(jobs[v.id], bundles)
+        assert out.trajectory is not None and fresh.trajectory is not None
+        for role in ("right", "left"):
+            a, b = out.trajectory.hands[role], fresh.trajectory.hands[role]
+            assert np.array_equal(a.q, b.q) and np.array_equal(a.u, b.u)
+    assert not np.array_equal(first.trajectory.hands["right"].u,
+                              second.trajectory.hands["right"].u)  # two different plans
 
 
 def test_the_grasps_of_two_hands_made_again_for_a_thicker_box(tmp_path):

@@ -298,6 +298,9 @@ class VariantRunner:
         self._bundles = BundleCache()
         self._hands: dict[str, Any] = {}
         self._caches: dict[str, SynthesizerCache] = {}
+        # a task of several hands: per set of (role, hand digest), one cache per role (two
+        # roles never share one, even of the same hand: `MultiPlanner`)
+        self._multi_caches: dict[tuple[tuple[str, str], ...], dict[str, SynthesizerCache]] = {}
         self._cache_type = SynthesizerCache
         self._count = 0
         self._versions = software_versions()
@@ -316,6 +319,15 @@ class VariantRunner:
             self._hands[bundle.digest] = Hand.load(self._bundles.folder(bundle))
             self._caches[bundle.digest] = self._cache_type()
         return self._hands[bundle.digest]
+
+    def multi_caches(self, bundles: dict[str, HandBundle]) -> dict[str, Any]:
+        """Role -> the synthesizer cache of that role's hand in tasks of these hands, kept
+        across variants (a second variant builds no solver; `MultiPlanner` resets the warm
+        starts, so a plan never depends on the variants planned before it)."""
+        key = tuple(sorted((role, b.digest) for role, b in bundles.items()))
+        if key not in self._multi_caches:
+            self._multi_caches[key] = {role: self._cache_type() for role in bundles}
+        return self._multi_caches[key]
 
     def run(self, job: VariantJob, bundle: HandBundle | dict[str, HandBundle]
             ) -> VariantOutcome:
@@ -439,7 +451,8 @@ class VariantRunner:
         with clock.phase("plan"):
             t0 = time.perf_counter()
             try:
-                result = MultiPlanner(task, hands, options).run()
+                result = MultiPlanner(task, hands, options,
+                                      caches=self.multi_caches(bundles)).run()
             except PlanningError as exc:
                 out.plan_time_s = time.perf_counter() - t0
                 out.status, out.message = INFEASIBLE, _one_line(exc)
