@@ -13,7 +13,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from dexbot.planner import hand_collisions
-from dexbot.planner.hand_collisions import HandCollisions
+from dexbot.planner.hand_collisions import Collision, HandCollisions
 from dexbot.robot import Hand
 from dexbot.task import load_task
 
@@ -47,7 +47,6 @@ def test_staged_spheres_find_every_near_pair_and_the_deepest_penetration(two_han
     check = two_hands
     m, d = check.model, check.data
     rng = np.random.default_rng(7)
-    fromto = np.zeros(6)
     hits = misses = 0
     for trial in range(60):
         spread = (0.02, 0.08, 0.2, 0.5)[trial % 4]
@@ -58,17 +57,10 @@ def test_staged_spheres_find_every_near_pair_and_the_deepest_penetration(two_han
                  < m.geom_rbound[a] + m.geom_rbound[b])
         assert check.near_pairs().tolist() == check._pairs[every].tolist()
         # independent truth: MuJoCo's signed distance of every pair, no sphere test
-        dist = np.array([mujoco.mj_geomDistance(m, d, int(ga), int(gb), 1.0, fromto)
-                         for ga, gb in check._pairs])
-        if dist.min() < 0.0:
+        if _agrees_with_truth(check, hit):
             hits += 1
-            assert hit is not None and hit.depth_m == pytest.approx(-dist.min(), abs=1e-12)
-            ga, gb = check._pairs[int(np.argmin(dist))]
-            assert (hit.link_a, hit.link_b) == (m.body(int(m.geom_bodyid[ga])).name,
-                                                m.body(int(m.geom_bodyid[gb])).name)
         else:
             misses += 1
-            assert hit is None
     assert hits >= 10 and misses >= 10  # both cases exercised
 
 
@@ -78,6 +70,21 @@ def _truth(check: HandCollisions) -> np.ndarray:
     fromto = np.zeros(6)
     return np.array([mujoco.mj_geomDistance(m, d, int(ga), int(gb), 1.0, fromto)
                      for ga, gb in check._pairs])
+
+
+def _agrees_with_truth(check: HandCollisions, hit: Collision | None) -> bool:
+    """Assert that `hit` (the check's answer at the poses last set) is MuJoCo's deepest
+    penetration of every pair (`_truth`): its depth and its two links, or None when no pair
+    penetrates; whether one does."""
+    m, dist = check.model, _truth(check)
+    if dist.min() >= 0.0:
+        assert hit is None
+        return False
+    assert hit is not None and hit.depth_m == pytest.approx(-dist.min(), abs=1e-12)
+    ga, gb = check._pairs[int(np.argmin(dist))]
+    assert (hit.link_a, hit.link_b) == (m.body(int(m.geom_bodyid[ga])).name,
+                                        m.body(int(m.geom_bodyid[gb])).name)
+    return True
 
 
 @pytest.mark.parametrize("roles,refresh", [(("right", "left"), True),
@@ -119,15 +126,7 @@ def test_skipped_checks_never_miss_a_penetration(roles, refresh, monkeypatch):
             q[r] = np.clip(q[r] + rng.normal(scale=0.01, size=q[r].shape), lo[r][:, 0],
                            lo[r][:, 1])
         hit = check.deepest(step, bases, q)
-        dist = _truth(check)
-        if dist.min() < 0.0:
-            hits += 1
-            assert hit is not None and hit.depth_m == pytest.approx(-dist.min(), abs=1e-12)
-            ga, gb = check._pairs[int(np.argmin(dist))]
-            assert (hit.link_a, hit.link_b) == (m.body(int(m.geom_bodyid[ga])).name,
-                                                m.body(int(m.geom_bodyid[gb])).name)
-        else:
-            assert hit is None
+        hits += _agrees_with_truth(check, hit)
     assert hits >= 20
     assert check.skipped >= 50 and check.partial >= 50
     assert check.checked >= 5 if refresh else check.checked == 1
