@@ -116,10 +116,11 @@ def test_a_signal_while_an_error_line_is_printed_ends_with_one_more_line(monkeyp
 
     monkeypatch.setattr(cli, "_say", say_and_be_interrupted)
     monkeypatch.setattr("dexbot.cli.log.run", run)
+    before = signal.getsignal(signal.SIGINT)  # SIG_IGN in a background job, say
     status = cli.main(["log", "summary", "x.playlog"])
     err = capsys.readouterr().err.strip().splitlines()
     assert status == 130
     assert printed == ["dexbot: error: the plan names no task",
                        "dexbot: interrupted by SIGINT (Ctrl-C)"]
     assert err == ["dexbot: interrupted by SIGINT (Ctrl-C)"]  # the error's print was cut
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    assert signal.getsignal(signal.SIGINT) == before  # the caller's handler is back
